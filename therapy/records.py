@@ -130,6 +130,20 @@ MIGRATIONS: list[str] = [
     CREATE INDEX samples_trial ON samples(trial_id, t);
     CREATE INDEX calibrations_patient ON calibrations(patient_id, created_at);
     """,
+    # 3: the therapist credential, per-patient session plans, the calibrated box
+    """
+    CREATE TABLE credential (
+        id INTEGER PRIMARY KEY CHECK (id = 1),
+        record TEXT NOT NULL,
+        updated_at TEXT NOT NULL
+    );
+    CREATE TABLE plans (
+        patient_id TEXT PRIMARY KEY REFERENCES patients(id),
+        plan TEXT NOT NULL,
+        updated_at TEXT NOT NULL
+    );
+    ALTER TABLE calibrations ADD COLUMN box TEXT;
+    """,
 ]
 SCHEMA_VERSION = len(MIGRATIONS)
 
@@ -465,6 +479,43 @@ class Records:
         cur = self.conn.execute("SELECT id, name, created_at FROM therapists ORDER BY id")
         return [{"id": i, "name": n, "created_at": t} for i, n, t in cur.fetchall()]
 
+    # -- the therapist credential --------------------------------------------------------
+    def get_credential(self) -> str | None:
+        """The stored scrypt record of the therapist credential (``therapy.auth``), or None
+        before the first start has created one. Only the hash record is ever stored."""
+        row = self.conn.execute("SELECT record FROM credential WHERE id = 1").fetchone()
+        return None if row is None else str(row[0])
+
+    def set_credential(self, record: str) -> None:
+        """Store (or replace) the credential record; it must parse as a scrypt record, so
+        a plain PIN can never be written here by mistake."""
+        from therapy.auth import parse_record
+
+        parse_record(record)  # raises InvalidCredentialRecord (a ValueError)
+        with self._tx() as c:
+            c.execute("INSERT INTO credential (id, record, updated_at) VALUES (1, ?, ?) "
+                      "ON CONFLICT (id) DO UPDATE SET record = excluded.record, "
+                      "updated_at = excluded.updated_at", (record, _now()))
+
+    # -- session plans -------------------------------------------------------------------
+    def set_plan(self, patient_id: str, plan: Iterable[Mapping[str, Any]]) -> None:
+        """Store the patient's session plan: an ordered list of dicts (task, duration_s,
+        …; validated by ``therapy.settings.check_plan`` before it gets here)."""
+        items = [dict(item) for item in plan]
+        blob = _json(items, "session plan")
+        with self._tx() as c:
+            pid = self._require_patient(patient_id)
+            c.execute("INSERT INTO plans (patient_id, plan, updated_at) VALUES (?, ?, ?) "
+                      "ON CONFLICT (patient_id) DO UPDATE SET plan = excluded.plan, "
+                      "updated_at = excluded.updated_at", (pid, blob, _now()))
+
+    def get_plan(self, patient_id: str) -> list[dict[str, Any]] | None:
+        """The patient's session plan, or None if none was saved."""
+        pid = self._require_patient(patient_id)
+        row = self.conn.execute("SELECT plan FROM plans WHERE patient_id = ?",
+                                (pid,)).fetchone()
+        return None if row is None else json.loads(row[0])
+
     # -- settings ------------------------------------------------------------------------
     def set_settings(self, patient_id: str, task: str, settings: Mapping[str, Any]) -> None:
         task = _text(task, "task", empty_ok=False)
@@ -610,9 +661,11 @@ class Records:
     # -- calibrations --------------------------------------------------------------------
     def add_calibration(self, patient_id: str, hull_points: Any, volume_m3: float,
                         rom: Mapping[str, Any] | None = None,
-                        session_id: int | None = None) -> int:
+                        session_id: int | None = None,
+                        box: tuple[Any, Any] | None = None) -> int:
         """Store a workspace calibration: hull points (n, 3) [m], volume [m^3], per-joint
-        range of motion (JSON-serialisable dict)."""
+        range of motion (JSON-serialisable dict) and the fitted box (lower, upper) [m] the
+        tasks lay out in (``therapy.calibration.scale_layout_workspace``)."""
         pts = np.asarray(hull_points, dtype=float)
         if pts.ndim != 2 or pts.shape[1] != 3 or not np.all(np.isfinite(pts)):
             raise ValueError(f"hull points must be a finite (n, 3) array, got shape {pts.shape}")
@@ -621,6 +674,13 @@ class Records:
         if vol < 0:
             raise ValueError(f"workspace volume_m3 must be >= 0, got {volume_m3!r}")
         rom_blob = _json(dict(rom or {}), "range of motion")
+        box_blob = None
+        if box is not None:
+            b = np.asarray(box, dtype=float)
+            if b.shape != (2, 3) or not np.all(np.isfinite(b)) or np.any(b[1] <= b[0]):
+                raise ValueError(f"calibration box must be finite (lower, upper) corners with "
+                                 f"lower < upper, got {np.asarray(box).tolist()!r}")
+            box_blob = _json(b.tolist(), "calibration box")
         with self._tx() as c:
             pid = self._require_patient(patient_id)
             if session_id is not None:
@@ -631,9 +691,9 @@ class Records:
                     raise ValueError(f"session {sid} belongs to patient {owner!r}, "
                                      f"not {pid!r}")
             cur = c.execute("INSERT INTO calibrations (patient_id, session_id, created_at, "
-                            "hull_points, volume_m3, rom) VALUES (?, ?, ?, ?, ?, ?)",
+                            "hull_points, volume_m3, rom, box) VALUES (?, ?, ?, ?, ?, ?, ?)",
                             (pid, session_id, _now(), _json(pts.tolist(), "hull points"),
-                             vol, rom_blob))
+                             vol, rom_blob, box_blob))
         return int(cur.lastrowid or 0)
 
     def calibrations_for(self, patient_id: str) -> list[dict[str, Any]]:
@@ -646,6 +706,7 @@ class Records:
             d = dict(zip(names, r, strict=True))
             d["hull_points"] = np.array(json.loads(d["hull_points"]), dtype=float).reshape(-1, 3)
             d["rom"] = json.loads(d["rom"])
+            d["box"] = None if d["box"] is None else np.array(json.loads(d["box"]), dtype=float)
             out.append(d)
         return out
 

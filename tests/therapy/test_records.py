@@ -182,6 +182,40 @@ def test_calibration_round_trip(db: Records) -> None:
     [c] = db.calibrations_for("P001")
     assert np.array_equal(c["hull_points"], pts) and c["volume_m3"] == 0.0123
     assert c["rom"] == {"shoulder_flex": [0.1, 1.2]} and c["session_id"] == sid
+    assert c["box"] is None
+    box = ([-0.1, 0.5, -0.05], [0.12, 0.7, 0.1])
+    db.add_calibration("P001", pts, 0.02, box=box)
+    assert np.array_equal(db.calibrations_for("P001")[-1]["box"], box)
+    for bad in (([0, 0, 0], [0, 0, 0]), ([0, 0], [1, 1]), ([0, 0, 0], [1, np.nan, 1])):
+        with pytest.raises(ValueError, match="lower < upper"):
+            db.add_calibration("P001", pts, 0.02, box=bad)
+    assert len(db.calibrations_for("P001")) == 2
+
+
+def test_credential_holds_only_a_scrypt_record(db: Records) -> None:
+    from therapy.auth import InvalidCredentialRecord, hash_pin, verify_pin
+
+    assert db.get_credential() is None
+    with pytest.raises(InvalidCredentialRecord):
+        db.set_credential("123456")  # a plain PIN is refused, nothing written
+    assert db.get_credential() is None
+    first = hash_pin("493817")
+    db.set_credential(first)
+    db.set_credential(hash_pin("a longer passphrase"))  # replaced, never two rows
+    assert db.conn.execute("SELECT count(*) FROM credential").fetchone()[0] == 1
+    assert verify_pin("a longer passphrase", db.get_credential())
+    assert not verify_pin("493817", db.get_credential())
+
+
+def test_session_plan_round_trip(db: Records) -> None:
+    assert db.get_plan("P001") is None
+    plan = [{"task": "shelves", "duration_s": 120.0}, {"task": "eggs", "duration_s": 60.0}]
+    db.set_plan("P001", plan)
+    assert db.get_plan("P001") == plan
+    db.set_plan("P001", plan[:1])
+    assert db.get_plan("P001") == plan[:1]
+    with pytest.raises(UnknownRecordError):
+        db.set_plan("nobody", plan)
 
 
 # -- crash safety ------------------------------------------------------------------------
