@@ -35,7 +35,7 @@ so the energy it can add is at most its force cap times the distance moved.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 import numpy as np
 
@@ -89,6 +89,29 @@ EA_MAX_FORCE_N = 8.0
 
 
 @dataclass(frozen=True)
+class Gains:
+    """The therapist's gains of the modes (defaults: the module constants above). Every
+    stiffness is still capped at the walls' share of the robot's stable limit when the
+    field is built; `therapy.settings.GAIN_RANGES` holds the ranges a therapist may set."""
+
+    assist_n_per_m: float = ASSIST_N_PER_M
+    assist_max_force_n: float = ASSIST_MAX_FORCE_N
+    resist_damping_ns_per_m: float = RESIST_DAMPING_NS_PER_M
+    resist_elastic_n_per_m: float = RESIST_ELASTIC_N_PER_M
+    resist_weight_kg: float = RESIST_WEIGHT_KG
+    channel_n_per_m: float = GUIDE_N_PER_M
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if not (isinstance(v, int | float) and np.isfinite(v) and v >= 0):
+                raise ValueError(f"gain {f.name} must be a finite number >= 0, got {v!r}")
+
+
+DEFAULT_GAINS = Gains()
+
+
+@dataclass(frozen=True)
 class FieldRequest:
     """What a task needs from the robot now (device frame, SI units).
 
@@ -123,21 +146,23 @@ def check_mode(mode: str) -> str:
 
 
 def assist_spring(goal_m: tuple[float, float, float], hand_m: np.ndarray | None = None,
-                  t_s: float = 0.0) -> Spring:
-    """The assist spring to `goal_m` [m]: with the hand's position `hand_m` [m] at servo
-    time `t_s` [s], its reference ramps from the hand to the goal at ASSIST_SPEED_M_S."""
+                  t_s: float = 0.0, k_n_per_m: float = ASSIST_N_PER_M,
+                  max_force_n: float = ASSIST_MAX_FORCE_N) -> Spring:
+    """The assist spring (stiffness `k_n_per_m`, capped at `max_force_n`) to `goal_m` [m]:
+    with the hand's position `hand_m` [m] at servo time `t_s` [s], its reference ramps from
+    the hand to the goal at ASSIST_SPEED_M_S."""
     if hand_m is None:
-        return Spring(goal_m, ASSIST_N_PER_M, ASSIST_DAMPING_NS_PER_M,
-                      max_force_n=ASSIST_MAX_FORCE_N, dead_band_m=ASSIST_DEAD_BAND_M)
+        return Spring(goal_m, k_n_per_m, ASSIST_DAMPING_NS_PER_M,
+                      max_force_n=max_force_n, dead_band_m=ASSIST_DEAD_BAND_M)
     start = np.asarray(hand_m, dtype=float).reshape(3)
     d = np.asarray(goal_m, dtype=float) - start
     dist = float(np.linalg.norm(d))
     if dist < 1e-4:
-        return Spring(goal_m, ASSIST_N_PER_M, ASSIST_DAMPING_NS_PER_M,
-                      max_force_n=ASSIST_MAX_FORCE_N, dead_band_m=ASSIST_DEAD_BAND_M)
-    return Spring(as_point(start), ASSIST_N_PER_M, ASSIST_DAMPING_NS_PER_M,
+        return Spring(goal_m, k_n_per_m, ASSIST_DAMPING_NS_PER_M,
+                      max_force_n=max_force_n, dead_band_m=ASSIST_DEAD_BAND_M)
+    return Spring(as_point(start), k_n_per_m, ASSIST_DAMPING_NS_PER_M,
                   target_velocity=as_point(d / dist * ASSIST_SPEED_M_S), t_ref_s=t_s,
-                  max_force_n=ASSIST_MAX_FORCE_N, move_duration_s=dist / ASSIST_SPEED_M_S,
+                  max_force_n=max_force_n, move_duration_s=dist / ASSIST_SPEED_M_S,
                   dead_band_m=ASSIST_DEAD_BAND_M)
 
 
@@ -157,13 +182,15 @@ def ideal_path(request: FieldRequest, hand_m: np.ndarray | None
 
 def build_task_field(mode: str, request: FieldRequest, max_stiffness_n_per_m: float,
                      arm_support: float = 1.0, hand_m: np.ndarray | None = None,
-                     t_s: float = 0.0, resist_kind: str = "viscous") -> Field:
+                     t_s: float = 0.0, resist_kind: str = "viscous",
+                     gains: Gains = DEFAULT_GAINS) -> Field:
     """The device field for a task's request under `mode` (see module docstring).
 
     `max_stiffness_n_per_m` is the robot's stable limit; `arm_support` the fraction of the
     arm's weight the robot carries (0..1; the device's own weight is always compensated);
     `hand_m` and `t_s` the hand's position [m] and servo time [s] now, where the assist's
-    moving reference starts (without them the assist pulls straight to the goal).
+    moving reference starts (without them the assist pulls straight to the goal);
+    `gains` the therapist's gains (stiffnesses capped at the walls' stiffness).
     """
     check_mode(mode)
     if resist_kind not in RESIST_KINDS:
@@ -174,6 +201,7 @@ def build_task_field(mode: str, request: FieldRequest, max_stiffness_n_per_m: fl
     if not max_stiffness_n_per_m > 0:
         raise ValueError(f"max_stiffness_n_per_m must be > 0, got {max_stiffness_n_per_m}")
     k_wall = min(WALL_N_PER_M, WALL_FRACTION * max_stiffness_n_per_m)
+    k_guide = min(gains.channel_n_per_m, k_wall)
     field: Field = GravityCompensation(device=1.0, arm=arm_support)
     field = field + BoxWall(request.area.lower, request.area.upper, k_wall,
                             WALL_DAMPING_NS_PER_M)
@@ -185,26 +213,27 @@ def build_task_field(mode: str, request: FieldRequest, max_stiffness_n_per_m: fl
     if mode == "assist":
         if request.guide is not None:
             a, b = request.guide
-            field = field + Channel(a, b, min(GUIDE_N_PER_M, k_wall), WALL_DAMPING_NS_PER_M,
+            field = field + Channel(a, b, k_guide, WALL_DAMPING_NS_PER_M,
                                     GUIDE_HALF_WIDTH_M, GUIDE_MAX_FORCE_N)
         if request.goal_m is not None:
-            field = field + assist_spring(request.goal_m, hand_m, t_s)
+            field = field + assist_spring(request.goal_m, hand_m, t_s,
+                                          min(gains.assist_n_per_m, k_wall),
+                                          gains.assist_max_force_n)
     elif mode == "resist":
         if resist_kind == "viscous":
-            field = field + Damper(RESIST_DAMPING_NS_PER_M)
+            field = field + Damper(gains.resist_damping_ns_per_m)
         elif resist_kind == "elastic" and hand_m is not None:
-            field = field + Spring(as_point(hand_m), RESIST_ELASTIC_N_PER_M,
+            field = field + Spring(as_point(hand_m), min(gains.resist_elastic_n_per_m, k_wall),
                                    max_force_n=RESIST_MAX_FORCE_N)
         elif resist_kind == "weight":
-            field = field + ConstantForce((0.0, 0.0, -RESIST_WEIGHT_KG * GRAVITY_M_S2))
+            field = field + ConstantForce((0.0, 0.0, -gains.resist_weight_kg * GRAVITY_M_S2))
     elif mode in ("channel", "error_aug"):
         path = ideal_path(request, hand_m)
         if path is not None:
             a, b = path
             if mode == "channel":
-                field = field + Channel(a, b, min(GUIDE_N_PER_M, k_wall),
-                                        WALL_DAMPING_NS_PER_M, GUIDE_HALF_WIDTH_M,
-                                        GUIDE_MAX_FORCE_N)
+                field = field + Channel(a, b, k_guide, WALL_DAMPING_NS_PER_M,
+                                        GUIDE_HALF_WIDTH_M, GUIDE_MAX_FORCE_N)
             else:
                 field = field + ErrorAugmentation(a, b, EA_GAIN_N_PER_M, EA_MAX_FORCE_N,
                                                   EA_DEAD_BAND_M, EA_MAX_ERROR_M)

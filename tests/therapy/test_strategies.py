@@ -126,3 +126,30 @@ def test_arm_weight_support_is_a_percentage() -> None:
     assert (g.device, g.arm) == (1.0, 0.4)
     with pytest.raises(ValueError, match="arm support must be 0..1"):
         build_task_field("off", FieldRequest(ws), 1500.0, arm_support=1.2)
+
+
+def test_therapist_gains_set_the_force_laws_and_stay_capped() -> None:
+    rob = load_robot("wrex5")  # k_wall = min(800, 0.6 * 1200) = 720 N/m
+    ws = default_workspace(rob)
+    start = ws.centre
+    goal = start + np.array([0.1, 0.0, 0.0])
+    req = FieldRequest(ws, as_point(goal), guide=(as_point(start), as_point(goal)))
+    g = strategies.Gains(assist_n_per_m=300.0, assist_max_force_n=10.0,
+                         resist_damping_ns_per_m=30.0, resist_elastic_n_per_m=2000.0,
+                         resist_weight_kg=1.5, channel_n_per_m=5000.0)
+    k = rob.max_stiffness_n_per_m
+    sp = _only(build_task_field("assist", req, k, gains=g), Spring)
+    # 2 cm short of the goal: (0.02 - 0.01 dead band) · 300 N/m = 3 N; far: capped 10 N
+    x = goal - np.array([0.02, 0.0, 0.0])
+    assert sp.force(tuple(x), (0, 0, 0), 0.0)[0] == pytest.approx(3.0)
+    assert sp.force(tuple(goal - [0.5, 0, 0]), (0, 0, 0), 0.0)[0] == pytest.approx(10.0)
+    d = _only(build_task_field("resist", req, k, hand_m=start, gains=g), Damper)
+    assert d.force(tuple(start), (0.1, 0, 0), 0.0) == pytest.approx((-3.0, 0, 0))
+    w = _only(build_task_field("resist", req, k, resist_kind="weight", gains=g), ConstantForce)
+    assert w.force((0, 0, 0), (0, 0, 0), 0.0)[2] == pytest.approx(-1.5 * 9.81)
+    for mode, kind in (("resist", "elastic"), ("channel", "viscous"), ("assist", "viscous")):
+        fs = as_field_set(build_task_field(mode, req, k, hand_m=start, resist_kind=kind,
+                                           gains=g))
+        check_stiffness(fs, k, "wrex5")  # 2000 and 5000 N/m were capped at 720 N/m
+    with pytest.raises(ValueError, match="assist_n_per_m must be a finite number >= 0"):
+        strategies.Gains(assist_n_per_m=float("nan"))

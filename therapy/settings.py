@@ -1,0 +1,217 @@
+"""Per-patient therapy settings and session plans, and their validation (issue 5,
+"Therapist menu").
+
+Owns what a therapist may set for one task (`TaskSettings`) — difficulty, strategy with
+its gains, arm-weight support, force limit, session length, robot — the ranges every value
+must lie in (`NUMBER_RANGES`, `CHOICES`), the parsing of a typed-in value
+(`parse_value`, which refuses an invalid entry with its valid range), and a session plan
+(an ordered list of tasks with durations, `check_plan`). Stored as JSON through
+`therapy.records` (`Records.set_settings` / `Records.set_plan`); nothing here touches the
+database or the screen.
+
+Strategies are the therapist's names: `none` is the games' `off`; `passive` runs the
+passive motion mode of seed 000 (`therapy.passive`) instead of the game, the robot moving
+the arm and holding when the patient's force passes the force limit. The force limit is
+also the session's protective-stop threshold (`device.safety.SafetyConfig.force_limit_n`);
+it can only be set at or below the device's 120 N, never above.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import asdict, dataclass, fields
+from typing import Any
+
+from device.robots import KNOWN_ROBOTS
+from therapy.strategies import RESIST_KINDS, Gains
+
+TASK_NAMES = ("shelves", "stove", "eating", "armwash", "eggs")
+STRATEGIES = ("none", "assist", "resist", "channel", "error_aug", "aan", "passive")
+#: strategy name -> the games' assist mode (passive has none: it is its own exercise)
+GAME_MODE = {"none": "off", "assist": "assist", "resist": "resist", "channel": "channel",
+             "error_aug": "error_aug", "aan": "aan"}
+
+
+@dataclass(frozen=True)
+class NumberRange:
+    """A closed range [lo, hi] in `unit`; `integer` values must be whole numbers."""
+
+    lo: float
+    hi: float
+    unit: str
+    integer: bool = False
+
+    def describe(self) -> str:
+        fmt = "{:.0f}" if self.integer else "{:g}"
+        unit = f" {self.unit}" if self.unit else ""
+        return f"{fmt.format(self.lo)}–{fmt.format(self.hi)}{unit}"
+
+
+#: The numeric settings and their valid ranges. The gains' upper ends stay well inside the
+#: robots' stable stiffness (1200–3900 N/m) and are capped again at the walls' share of it
+#: when the field is built (`therapy.strategies.build_task_field`).
+NUMBER_RANGES: dict[str, NumberRange] = {
+    "level": NumberRange(1, 5, "", integer=True),
+    "arm_support_pct": NumberRange(0, 100, "%"),
+    "force_limit_n": NumberRange(20, 120, "N"),
+    "duration_s": NumberRange(30, 1800, "s"),
+    "assist_n_per_m": NumberRange(20, 400, "N/m"),
+    "assist_max_force_n": NumberRange(2, 40, "N"),
+    "resist_damping_ns_per_m": NumberRange(0, 40, "N·s/m"),
+    "resist_elastic_n_per_m": NumberRange(0, 150, "N/m"),
+    "resist_weight_kg": NumberRange(0, 2, "kg"),
+    "channel_n_per_m": NumberRange(50, 600, "N/m"),
+}
+CHOICES: dict[str, tuple[str, ...]] = {
+    "strategy": STRATEGIES,
+    "resist_kind": RESIST_KINDS,
+    "robot": KNOWN_ROBOTS,
+}
+#: The human labels of the settings, for the menu and the error messages.
+LABELS: dict[str, str] = {
+    "level": "difficulty", "strategy": "strategy", "resist_kind": "resistance kind",
+    "arm_support_pct": "arm-weight support", "force_limit_n": "force limit",
+    "duration_s": "session length", "robot": "robot", "assist_n_per_m": "assist stiffness",
+    "assist_max_force_n": "assist force cap", "resist_damping_ns_per_m": "resist damping",
+    "resist_elastic_n_per_m": "resist elastic stiffness",
+    "resist_weight_kg": "resist weight", "channel_n_per_m": "channel stiffness",
+}
+#: A session plan holds 1..MAX_PLAN_ITEMS tasks of at most MAX_PLAN_TOTAL_S together.
+MAX_PLAN_ITEMS = 12
+MAX_PLAN_TOTAL_S = 2 * 3600.0
+
+
+class SettingError(ValueError):
+    """An invalid setting: the message names it and its valid range or choices."""
+
+
+def parse_value(name: str, value: Any) -> Any:
+    """`value` (typed-in text or a number/choice) checked against `name`'s range or
+    choices, returned as the stored type (int, float or str); `SettingError` otherwise."""
+    if name in CHOICES:
+        text = str(value).strip()
+        if text not in CHOICES[name]:
+            raise SettingError(f"{LABELS[name]} must be one of {', '.join(CHOICES[name])}; "
+                               f"got {value!r}")
+        return text
+    if name not in NUMBER_RANGES:
+        raise SettingError(f"unknown setting {name!r}; settings: "
+                           f"{', '.join([*NUMBER_RANGES, *CHOICES])}")
+    rng = NUMBER_RANGES[name]
+    what = f"{LABELS[name]} must be {'a whole number' if rng.integer else 'a number'} " \
+           f"in {rng.describe()}"
+    if isinstance(value, bool):
+        raise SettingError(f"{what}; got {value!r}")
+    if isinstance(value, str):
+        try:
+            number = float(value.strip().replace(",", "."))
+        except ValueError:
+            raise SettingError(f"{what}; got {value!r}") from None
+    elif isinstance(value, int | float):
+        number = float(value)
+    else:
+        raise SettingError(f"{what}; got {value!r}")
+    if not math.isfinite(number) or not rng.lo <= number <= rng.hi:
+        raise SettingError(f"{what}; got {value!r}")
+    if rng.integer:
+        if number != int(number):
+            raise SettingError(f"{what}; got {value!r}")
+        return int(number)
+    return number
+
+
+@dataclass(frozen=True)
+class TaskSettings:
+    """What the therapist set for one task of one patient (validated on construction)."""
+
+    task: str
+    level: int = 1
+    strategy: str = "none"
+    resist_kind: str = "viscous"
+    arm_support_pct: float = 100.0
+    force_limit_n: float = 120.0
+    duration_s: float = 120.0
+    robot: str = "rehab3d"
+    assist_n_per_m: float = Gains.assist_n_per_m
+    assist_max_force_n: float = Gains.assist_max_force_n
+    resist_damping_ns_per_m: float = Gains.resist_damping_ns_per_m
+    resist_elastic_n_per_m: float = Gains.resist_elastic_n_per_m
+    resist_weight_kg: float = Gains.resist_weight_kg
+    channel_n_per_m: float = Gains.channel_n_per_m
+
+    def __post_init__(self) -> None:
+        if self.task not in TASK_NAMES:
+            raise SettingError(f"unknown task {self.task!r}; tasks: {', '.join(TASK_NAMES)}")
+        for f in fields(self):
+            if f.name != "task":
+                object.__setattr__(self, f.name, parse_value(f.name, getattr(self, f.name)))
+
+    @property
+    def game_mode(self) -> str | None:
+        """The games' assist mode, or None for the passive exercise."""
+        return GAME_MODE.get(self.strategy)
+
+    @property
+    def arm_support(self) -> float:
+        """Arm-weight support as the 0..1 fraction the fields take."""
+        return self.arm_support_pct / 100.0
+
+    def gains(self) -> Gains:
+        return Gains(**{f.name: getattr(self, f.name) for f in fields(Gains)})
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+    def with_value(self, name: str, value: Any) -> TaskSettings:
+        """A copy with one setting changed (validated: `SettingError` names the range)."""
+        d = self.to_dict()
+        d[name] = parse_value(name, value)
+        return TaskSettings(**d)
+
+
+def settings_from_dict(task: str, stored: Mapping[str, Any] | None) -> TaskSettings:
+    """TaskSettings from what `Records.get_settings` returned (None: the defaults).
+    Unknown keys are refused, so a typo never silently falls back to a default."""
+    if stored is None:
+        return TaskSettings(task)
+    valid = {f.name for f in fields(TaskSettings)}
+    unknown = sorted(set(stored) - valid)
+    if unknown:
+        raise SettingError(f"unknown setting(s) {', '.join(unknown)} for task {task!r}; "
+                           f"settings: {', '.join(sorted(valid - {'task'}))}")
+    return TaskSettings(**{**dict(stored), "task": task})
+
+
+def check_plan(plan: Any) -> list[dict[str, Any]]:
+    """A session plan (list of {"task": name, "duration_s": seconds}) validated: 1 to
+    MAX_PLAN_ITEMS known tasks, each duration in the session-length range, at most
+    MAX_PLAN_TOTAL_S together. Returns the normalised list."""
+    if isinstance(plan, str | bytes) or not hasattr(plan, "__iter__"):
+        raise SettingError(f"a session plan is a list of tasks with durations; got {plan!r}")
+    items = list(plan)
+    if not 1 <= len(items) <= MAX_PLAN_ITEMS:
+        raise SettingError(f"a session plan holds 1–{MAX_PLAN_ITEMS} tasks; got {len(items)}")
+    out = []
+    for i, item in enumerate(items):
+        if not isinstance(item, Mapping) or set(item) != {"task", "duration_s"}:
+            raise SettingError(f"plan item {i + 1} must have exactly 'task' and "
+                               f"'duration_s'; got {item!r}")
+        if item["task"] not in TASK_NAMES:
+            raise SettingError(f"plan item {i + 1}: unknown task {item['task']!r}; tasks: "
+                               f"{', '.join(TASK_NAMES)}")
+        try:
+            dur = parse_value("duration_s", item["duration_s"])
+        except SettingError as e:
+            raise SettingError(f"plan item {i + 1}: {e}") from None
+        out.append({"task": item["task"], "duration_s": dur})
+    total = sum(it["duration_s"] for it in out)
+    if total > MAX_PLAN_TOTAL_S:
+        raise SettingError(f"a session plan lasts at most {MAX_PLAN_TOTAL_S / 60:.0f} min; "
+                           f"this one lasts {total / 60:.1f} min")
+    return out
+
+
+def default_plan() -> list[dict[str, Any]]:
+    """The plan of a patient without one: every task once, 2 min each."""
+    return [{"task": t, "duration_s": 120.0} for t in TASK_NAMES]
