@@ -2,10 +2,11 @@
 spasms (`000_8f88779017f90984.txt`, sections 3.2 and 4).
 
 Owns `PassiveParams` (path, plane, size, period, force limit, wait, slow factor, and the
-tracking controller's gains), their validation, and `run_passive`, which runs one passive
-exercise on a device driver in lockstep, one servo tick at a time, and returns a
-`PassiveResult` (completion time, stops, tracking errors, events, and the sampled
-signals for plots).
+tracking controller's gains), their validation, `PassiveRun`, one passive exercise on a
+lockstep device driver stepped by its caller (`step(ticks)`, one servo tick at a time:
+the window steps it 16 or 17 ticks per 60 Hz frame), and `run_passive`, the loop that
+steps it to the end and returns its `PassiveResult` (completion time, stops, tracking
+errors, events, and the sampled signals for plots).
 
 Behaviour (seed 000, section 3.2; defaults from there: 60 N, 4 s, half speed):
 - The path and its timing come from `therapy.paths` (smooth, corners at rest). The robot
@@ -167,86 +168,206 @@ def _tracking_field(robot: Any, safety: SafetyConfig, p: np.ndarray, v: np.ndarr
     return field
 
 
-def run_passive(params: PassiveParams, driver: Any, patient: Any = None,
-                safety: SafetyConfig | None = None, max_time_s: float | None = None,
-                sample_ticks: int = SAMPLE_TICKS) -> PassiveResult:
-    """Run one passive exercise on a lockstep `driver` (open, its robot at rest), with an
-    optional virtual patient (`act(hand, None)` each frame). Refused before any motion if
-    the request is invalid (see `make_plan`)."""
-    t_wall = time.perf_counter()
-    safety = safety or SafetyConfig()
-    robot = driver.robot
-    plan = plan_full = make_plan(params, robot, safety)
-    limit = params.force_limit_n
-    f_slow = params.slow_factor
-    if max_time_s is None:
-        max_time_s = 40.0 * params.period_s + 60.0
-    events: list[dict[str, Any]] = []
-    stops: list[dict[str, float | None]] = []
+#: What `PassiveRun.state` shows: the exercise is moving (also while approaching the
+#: start), holding a spasm, waiting after the release, finished (path completed) or
+#: stopped (the device stopped, the time ran out, or the run was ended early).
+STATES = ("moving", "holding", "waiting", "finished", "stopped")
+_DISPLAY = {"approach": "moving", "moving": "moving", "held": "holding",
+            "waiting": "waiting"}
 
-    def event(t_device: float, kind: str, detail: str = "") -> None:
+
+class PassiveRun:
+    """One passive exercise on a lockstep `driver` (open, its robot at rest), stepped by
+    the caller: `step(ticks)` advances the device by that many servo ticks, doing per tick
+    exactly what `run_passive`'s loop does (that function is a loop over this object, so
+    both give bit-identical results). An optional virtual patient acts (`act(hand, None)`)
+    at every reference refresh. Refused at construction, before any motion, if the
+    request is invalid (see `make_plan`).
+
+    For display: `state` (one of `STATES`), `approaching` (moving to the path's start,
+    before the exercise's clock starts), `t_exercise` [s], `reference` (the set point [m]
+    of the last tick), `hand` (the last `HandState`), `force_n`, `path_points()` (the
+    whole path, for drawing) and `plane_axes` (the exercise plane's in-plane unit
+    vectors). `result()` is the `PassiveResult` (available at any time; before the end
+    its completion time is None)."""
+
+    def __init__(self, params: PassiveParams, driver: Any, patient: Any = None,
+                 safety: SafetyConfig | None = None, max_time_s: float | None = None,
+                 sample_ticks: int = SAMPLE_TICKS) -> None:
+        t_wall = time.perf_counter()
+        self.params = params
+        self.driver = driver
+        self.patient = patient
+        self.safety = safety = safety or SafetyConfig()
+        self.robot = driver.robot
+        self.plan = self.plan_full = make_plan(params, self.robot, safety)
+        self.limit = params.force_limit_n
+        self.max_time_s = 40.0 * params.period_s + 60.0 if max_time_s is None else max_time_s
+        self.sample_ticks = sample_ticks
+        self.events: list[dict[str, Any]] = []
+        self.stops: list[dict[str, float | None]] = []
+        # bring the handle to the path's start (not part of the exercise): a 2 s
+        # minimum-jerk move from where it is, when it is more than 2 mm away
+        self.hand = hand = driver.read()
+        self._start = self.plan.sample(0.0)[0]
+        self._t0 = hand.t
+        self._p0 = np.array(hand.position, dtype=float)
+        self._lead_s = APPROACH_S if np.linalg.norm(self._start - self._p0) > 2e-3 else 0.0
+        self.t_start = self._t0 + (self._lead_s + APPROACH_SETTLE_S if self._lead_s else 0.0)
+        self._phase = "approach"  # approach, moving, held, waiting, ended
+        self.end_reason: str | None = None  # complete, device_stop, timeout, ended
+        self._k = 0
+        self.reference = np.array(self._p0)
+        self._plan_t0 = self.t_start  # servo time at which the current plan started
+        self._frozen: np.ndarray | None = None
+        self._t_release = 0.0
+        self._under_since: float | None = None
+        self._stop_tau = 0.0
+        self.completion_time_s: float | None = None
+        self._samples: dict[str, list] = {k: [] for k in (
+            "t", "p", "p_ref", "q", "q_ref", "force", "speed", "tau", "moving")}
+        self._q_ref_prev: np.ndarray | None = None
+        self._settle()  # no approach needed: the exercise starts at once
+        self._wall_s = time.perf_counter() - t_wall
+
+    # ------------------------------------------------------------------ display state
+    @property
+    def done(self) -> bool:
+        return self._phase == "ended"
+
+    @property
+    def approaching(self) -> bool:
+        return self._phase == "approach"
+
+    @property
+    def state(self) -> str:
+        if self._phase == "ended":
+            return "finished" if self.end_reason == "complete" else "stopped"
+        return _DISPLAY[self._phase]
+
+    @property
+    def t_exercise(self) -> float:
+        """Exercise time [s] of the last tick (negative while approaching the start)."""
+        return self.hand.t - self.t_start
+
+    @property
+    def force_n(self) -> float:
+        """The measured interaction force's magnitude [N] of the last tick."""
+        return float(np.linalg.norm(self.hand.force))
+
+    @property
+    def plane_axes(self) -> tuple[np.ndarray, np.ndarray]:
+        """The exercise plane's in-plane unit vectors (u, v), base frame."""
+        u, v = paths.PLANE_AXES[self.params.plane]
+        return np.array(u), np.array(v)
+
+    def path_points(self, step_m: float = 0.005) -> np.ndarray:
+        """The whole path (n, 3) [m], sampled every `step_m` of arc length."""
+        path = self.plan_full.path
+        s = np.linspace(0.0, path.length_m, max(2, int(path.length_m / step_m) + 1))
+        return np.array([path.position(x) for x in s])
+
+    # ------------------------------------------------------------------------ stepping
+    def _event(self, t_device: float, kind: str, detail: str = "") -> None:
         """Events carry exercise time [s] (0 at the path's start), like the stops."""
-        events.append({"t": round(t_device - t_start, 4), "type": kind, "detail": detail})
+        self.events.append({"t": round(t_device - self.t_start, 4), "type": kind,
+                            "detail": detail})
 
-    # bring the handle to the path's start (not part of the exercise): a 2 s
-    # minimum-jerk move from where it is, when it is more than 2 mm away
-    hand = driver.read()
-    start = plan.sample(0.0)[0]
-    t0 = hand.t
-    p0 = np.array(hand.position, dtype=float)
-    lead_s = APPROACH_S if np.linalg.norm(start - p0) > 2e-3 else 0.0
-    t_start = t0 + (lead_s + APPROACH_SETTLE_S if lead_s else 0.0)
+    def _act(self) -> None:  # the patient's clock is the exercise's (its spasms' "at")
+        if self.patient is not None:
+            hand = self.hand
+            self.driver.set_human(self.patient.act(replace(hand, t=hand.t - self.t_start),
+                                                   None))
 
-    def act() -> None:  # the patient's clock is the exercise's (its spasms' "at")
-        if patient is not None:
-            driver.set_human(patient.act(replace(hand, t=hand.t - t_start), None))
+    def _end(self, reason: str) -> None:
+        self._phase = "ended"
+        self.end_reason = reason
 
-    k = 0
-    while driver.t < t_start - 1e-9:
-        s = min(1.0, (driver.t - t0) / lead_s)
+    def step(self, ticks: int) -> None:
+        """Advance the device by `ticks` servo ticks (fewer if the run ends first)."""
+        if ticks < 0:
+            raise ValueError(f"step(ticks) needs ticks >= 0, got {ticks}")
+        t_wall = time.perf_counter()
+        n = 0
+        while n < ticks and self._advance():
+            n += 1
+        self._settle()
+        self._wall_s += time.perf_counter() - t_wall
+
+    def run(self) -> PassiveResult:
+        """Step until the run ends; its result."""
+        t_wall = time.perf_counter()
+        while self._advance():
+            pass
+        self._wall_s += time.perf_counter() - t_wall
+        return self.result()
+
+    def _settle(self) -> None:
+        """The checks that take no tick, made as soon as they can be (so `done` and
+        `approaching` are current after every `step`): the approach's end (the exercise
+        starts) and the path's completion."""
+        if self._phase == "approach" and not self.driver.t < self.t_start - 1e-9:
+            p = self.params
+            self._event(self.hand.t, "start", f"{p.path} in {p.plane}, {p.size_m:g} m, "
+                                              f"{p.period_s:g} s")
+            self._phase = "moving"
+            self._k = 0
+        if self._phase == "moving":
+            hand = self.hand
+            if hand.t - self._plan_t0 >= self.plan.duration_s:
+                t = hand.t - self.t_start  # exercise time
+                self.completion_time_s = t
+                self._event(hand.t, "complete", f"path completed at {t:.3f} s")
+                self._end("complete")
+
+    def _advance(self) -> bool:
+        """One servo tick of the run; False (no tick) once it has ended."""
+        self._settle()
+        if self._phase == "ended":
+            return False
+        if self._phase == "approach":
+            self._approach_tick()
+        else:
+            self._exercise_tick()
+        return True
+
+    def _approach_tick(self) -> None:
+        driver, lead_s, p0, start = self.driver, self._lead_s, self._p0, self._start
+        s = min(1.0, (driver.t - self._t0) / lead_s)
         h = s * s * s * (10 - 15 * s + 6 * s * s)
         dh = 30 * s * s * (1 - s) ** 2 / lead_s
         p = p0 + (start - p0) * h
         v = (start - p0) * dh if s < 1.0 else np.zeros(3)
-        if k % REFRESH_TICKS == 0:
-            driver.set_field(_tracking_field(robot, safety, p, v, driver.t))
+        self.reference = p
+        if self._k % REFRESH_TICKS == 0:
+            driver.set_field(_tracking_field(self.robot, self.safety, p, v, driver.t))
             driver.keepalive()
-            act()
-        hand = driver.step(1)
-        k += 1
-    event(hand.t, "start", f"{params.path} in {params.plane}, {params.size_m:g} m, "
-                           f"{params.period_s:g} s")
-    phase = "moving"
-    plan_t0 = t_start  # servo time at which the current plan started
-    frozen: np.ndarray | None = None
-    t_release = 0.0
-    under_since: float | None = None
-    stop_tau = 0.0
-    completion: float | None = None
-    samples: dict[str, list] = {k: [] for k in ("t", "p", "p_ref", "q", "q_ref", "force",
-                                                "speed", "tau", "moving")}
-    q_ref_prev = None
-    k = 0
-    while True:
+            self._act()
+        self.hand = driver.step(1)
+        self._k += 1
+
+    def _exercise_tick(self) -> None:
+        """One tick of the exercise (`_settle` has checked the completion)."""
+        hand, driver, robot, limit = self.hand, self.driver, self.robot, self.limit
+        t_start, plan = self.t_start, self.plan
         t = hand.t - t_start  # exercise time
-        if phase == "moving":
-            tau = hand.t - plan_t0
-            if tau >= plan.duration_s:
-                completion = t
-                event(hand.t, "complete", f"path completed at {t:.3f} s")
-                break
+        if self._phase == "moving":
+            tau = hand.t - self._plan_t0
             p_ref, v_ref, _ = plan.sample(tau)
         else:
-            p_ref, v_ref = frozen, np.zeros(3)
-        if k % REFRESH_TICKS == 0:
+            p_ref, v_ref = self._frozen, np.zeros(3)
+        self.reference = p_ref
+        q_ref_prev = self._q_ref_prev
+        if self._k % REFRESH_TICKS == 0:
             q_ff = robot.ik(p_ref, q0=q_ref_prev if q_ref_prev is not None else hand.q)
             f_ff = friction_feedforward_n(robot, q_ff, v_ref)
-            driver.set_field(_tracking_field(robot, safety, p_ref, v_ref, hand.t, f_ff))
+            driver.set_field(_tracking_field(robot, self.safety, p_ref, v_ref, hand.t, f_ff))
             driver.keepalive()
-            act()
-        if k % sample_ticks == 0:
+            self._act()
+        if self._k % self.sample_ticks == 0:
             q_ref = robot.ik(p_ref, q0=q_ref_prev if q_ref_prev is not None else hand.q)
-            q_ref_prev = q_ref
+            self._q_ref_prev = q_ref
+            samples = self._samples
             samples["t"].append(t)
             samples["p"].append(np.array(hand.position))
             samples["p_ref"].append(np.array(p_ref))
@@ -255,70 +376,99 @@ def run_passive(params: PassiveParams, driver: Any, patient: Any = None,
             samples["force"].append(np.array(hand.force))
             samples["speed"].append(float(np.linalg.norm(hand.velocity)))
             samples["tau"].append(np.array(hand.tau))
-            samples["moving"].append(phase == "moving")
-        hand = driver.step(1)
-        k += 1
+            samples["moving"].append(self._phase == "moving")
+        self.hand = hand = driver.step(1)
+        self._k += 1
         if hand.status != "ok":
-            event(hand.t, "device_stop", f"device {hand.status}: {hand.reason}; passive "
-                                         "mode does not resume by itself")
-            break
+            self._event(hand.t, "device_stop", f"device {hand.status}: {hand.reason}; "
+                                               "passive mode does not resume by itself")
+            self._end("device_stop")
+            return
         f = float(np.linalg.norm(hand.force))
         t = hand.t - t_start
-        if phase == "moving" and f > limit:
-            tau = hand.t - plan_t0
-            frozen = plan.sample(tau)[0]
-            stops.append({"t_stop": round(t, 4), "t_release": None, "t_resume": None,
-                          "force_n": round(f, 2)})
-            event(hand.t, "stop", f"force {f:.1f} N > {limit:g} N: holding")
-            phase, under_since = "held", None
-            stop_tau = tau
-            continue
-        if phase == "held":
+        if self._phase == "moving" and f > limit:
+            tau = hand.t - self._plan_t0
+            self._frozen = plan.sample(tau)[0]
+            self.stops.append({"t_stop": round(t, 4), "t_release": None, "t_resume": None,
+                               "force_n": round(f, 2)})
+            self._event(hand.t, "stop", f"force {f:.1f} N > {limit:g} N: holding")
+            self._phase, self._under_since = "held", None
+            self._stop_tau = tau
+            return
+        if self._phase == "held":
             # released once the force has stayed under the limit for RELEASE_CONFIRM_S
             # (sensor noise at the threshold is no release); the release is that run's
             # first tick
             if f > limit:
-                under_since = None
-            elif under_since is None:
-                under_since = t
-            elif t - under_since >= RELEASE_CONFIRM_S - 1e-9:
-                t_release = under_since
-                stops[-1]["t_release"] = round(t_release, 4)
-                event(t_start + t_release, "release", f"force back under {limit:g} N")
-                phase = "waiting"
-        elif phase == "waiting":
+                self._under_since = None
+            elif self._under_since is None:
+                self._under_since = t
+            elif t - self._under_since >= RELEASE_CONFIRM_S - 1e-9:
+                self._t_release = self._under_since
+                self.stops[-1]["t_release"] = round(self._t_release, 4)
+                self._event(t_start + self._t_release, "release",
+                            f"force back under {limit:g} N")
+                self._phase = "waiting"
+        elif self._phase == "waiting":
             if f > limit:
-                phase, under_since = "held", None
-                event(hand.t, "stop", f"force {f:.1f} N > {limit:g} N during the wait")
-            elif t - t_release >= params.wait_s - 1e-9:
-                stops[-1]["t_resume"] = round(t, 4)
-                event(hand.t, "resume", f"at {f_slow:g} x the previous speed")
-                plan = plan.remaining_after(stop_tau, f_slow)
-                plan_t0 = hand.t
-                phase = "moving"
-        if t > max_time_s:
-            event(hand.t, "timeout", f"not completed within {max_time_s:g} s")
-            break
-    sig = {k: np.array(v) for k, v in samples.items()}
-    moving = sig["moving"].astype(bool) if len(sig["t"]) else np.zeros(0, dtype=bool)
-    # tracking error: while moving, except the onset of each spasm (the
-    # STOP_ONSET_EXCLUDE_S before its stop), where the patient, not the controller,
-    # sets the error
-    for st in stops:
-        onset = (sig["t"] >= st["t_stop"] - STOP_ONSET_EXCLUDE_S) & (sig["t"] <= st["t_stop"])
-        moving = moving & ~onset
-    if moving.any():
-        jerr = np.degrees(np.abs(sig["q"][moving] - sig["q_ref"][moving])).max(axis=0)
-        perr = 1e3 * float(path_distance_m(plan_full.path, sig["p"][moving]).max())
-    else:
-        jerr, perr = np.zeros(robot.nv), 0.0
-    for ev in hand.events:
-        events.append({"t": round(ev.t - t_start, 4), "type": "protective_stop"
-                       if ev.status.label == "protective_stop" else ev.status.label,
-                       "detail": ev.describe()})
-    events.sort(key=lambda e: e["t"])
-    return PassiveResult(completion, stops, [float(e) for e in jerr], perr, events,
-                         hand.t, time.perf_counter() - t_wall, hand.status, sig)
+                self._phase, self._under_since = "held", None
+                self._event(hand.t, "stop", f"force {f:.1f} N > {limit:g} N during the wait")
+            elif t - self._t_release >= self.params.wait_s - 1e-9:
+                self.stops[-1]["t_resume"] = round(t, 4)
+                self._event(hand.t, "resume",
+                            f"at {self.params.slow_factor:g} x the previous speed")
+                self.plan = plan.remaining_after(self._stop_tau, self.params.slow_factor)
+                self._plan_t0 = hand.t
+                self._phase = "moving"
+        if t > self.max_time_s:
+            self._event(hand.t, "timeout", f"not completed within {self.max_time_s:g} s")
+            self._end("timeout")
+
+    def end(self, detail: str = "ended before the path was completed") -> None:
+        """End the run now (the therapist's End): no further ticks; a no-op once ended.
+        The device keeps its last field (the set point holds)."""
+        if not self.done:
+            self._event(self.hand.t, "ended", detail)
+            self._end("ended")
+
+    # -------------------------------------------------------------------------- result
+    def result(self) -> PassiveResult:
+        """The run's result so far (final once `done`): completion time (None unless the
+        path was completed), stops, tracking errors, events (the run's plus the device's
+        stops, time-ordered), sampled signals."""
+        hand, stops, robot = self.hand, self.stops, self.robot
+        sig = {k: np.array(v) for k, v in self._samples.items()}
+        moving = sig["moving"].astype(bool) if len(sig["t"]) else np.zeros(0, dtype=bool)
+        # tracking error: while moving, except the onset of each spasm (the
+        # STOP_ONSET_EXCLUDE_S before its stop), where the patient, not the controller,
+        # sets the error
+        for st in stops:
+            onset = ((sig["t"] >= st["t_stop"] - STOP_ONSET_EXCLUDE_S)
+                     & (sig["t"] <= st["t_stop"]))
+            moving = moving & ~onset
+        if moving.any():
+            jerr = np.degrees(np.abs(sig["q"][moving] - sig["q_ref"][moving])).max(axis=0)
+            perr = 1e3 * float(path_distance_m(self.plan_full.path, sig["p"][moving]).max())
+        else:
+            jerr, perr = np.zeros(robot.nv), 0.0
+        events = list(self.events)
+        for ev in hand.events:
+            events.append({"t": round(ev.t - self.t_start, 4), "type": "protective_stop"
+                           if ev.status.label == "protective_stop" else ev.status.label,
+                           "detail": ev.describe()})
+        events.sort(key=lambda e: e["t"])
+        return PassiveResult(self.completion_time_s, [dict(s) for s in stops],
+                             [float(e) for e in jerr], perr, events, hand.t, self._wall_s,
+                             hand.status, sig)
+
+
+def run_passive(params: PassiveParams, driver: Any, patient: Any = None,
+                safety: SafetyConfig | None = None, max_time_s: float | None = None,
+                sample_ticks: int = SAMPLE_TICKS) -> PassiveResult:
+    """Run one passive exercise on a lockstep `driver` (open, its robot at rest), with an
+    optional virtual patient (`act(hand, None)` each frame), to its end: a loop over
+    `PassiveRun`. Refused before any motion if the request is invalid (see `make_plan`)."""
+    return PassiveRun(params, driver, patient, safety, max_time_s, sample_ticks).run()
 
 
 def path_distance_m(path: paths.Path, points: np.ndarray, step_m: float = 5e-4
@@ -335,6 +485,22 @@ def path_distance_m(path: paths.Path, points: np.ndarray, step_m: float = 5e-4
     return out
 
 
+def passive_patient(spec: Any, robot: Any, seed: int = 0,
+                    grip_full_scale_n: float = 200.0) -> Any:
+    """The virtual patient of a passive run, as the headless contract builds it: the
+    SPEC's preset (a `PatientSpec` or a SPEC string) in the robot's default workspace,
+    `relaxed` (it intends to stay where the robot puts it) followed by the preset's
+    impairments and the SPEC's spasms, drawn from `numpy.random.default_rng(seed)`."""
+    from therapy.impairments import parse_patient_spec, relaxed
+    from therapy.virtual_patient import VirtualPatient
+    from therapy.workspace import default_workspace
+
+    if isinstance(spec, str):
+        spec = parse_patient_spec(spec)
+    rng = np.random.default_rng(seed)
+    ws = default_workspace(robot)
+    return VirtualPatient(spec.preset, ws, rng, grip_full_scale_n=grip_full_scale_n,
+                          impairments=[relaxed, *spec.impairments(rng, workspace=ws)])
 
 
 def run_headless_passive(params: PassiveParams, robot: str = "rehab3d",
@@ -347,18 +513,13 @@ def run_headless_passive(params: PassiveParams, robot: str = "rehab3d",
     from device.robots import load_robot
     from device.servo import LockstepDriver
     from device.sim import SimBackend
-    from therapy.impairments import parse_patient_spec, relaxed
-    from therapy.virtual_patient import VirtualPatient
-    from therapy.workspace import default_workspace
+    from therapy.impairments import parse_patient_spec
 
     spec = parse_patient_spec(patient)
     rob = load_robot(robot)
     make_plan(params, rob, SafetyConfig())  # refuse before anything is built or moves
-    rng = np.random.default_rng(seed)
-    ws = default_workspace(rob)
     backend = SimBackend(rob, seed=seed)
-    vp = VirtualPatient(spec.preset, ws, rng, grip_full_scale_n=backend.grip_full_scale_n,
-                        impairments=[relaxed, *spec.impairments(rng, workspace=ws)])
+    vp = passive_patient(spec, rob, seed, backend.grip_full_scale_n)
     with LockstepDriver(backend) as drv:
         result = run_passive(params, drv, vp)
     out = {"mode": "passive", "robot": robot, "patient": str(spec), "seed": seed,

@@ -19,7 +19,16 @@ session if there is one, else the convex-hull volume of the session's hand-path 
 trials' ``extra["grip_max_n"]``; sessions without it have no grip value, and if no
 session has one the grip panel is replaced by a note.
 
-matplotlib (Agg backend) is imported inside ``build_report`` only, never at import time.
+``report_image(db_path, patient_id, size_px, session_id=None)`` draws the one-screen
+summary for the window (the six trend panels and one session's hand paths, by default the
+latest session's) off-screen with matplotlib's Agg canvas and returns it as an RGB
+``uint8`` array of shape (h, w, 3); ``game.render.report_view`` turns it into a surface.
+Both use the same drawing helpers (``_draw_trends``, ``_draw_paths``) on axes they are
+given.
+
+matplotlib is imported inside ``build_report`` and ``report_image`` only, never at import
+time; ``report_image`` uses a ``Figure`` on its own ``FigureCanvasAgg`` (no pyplot, no
+global figure state, no backend switch), so it is safe inside a running pygame window.
 """
 
 from __future__ import annotations
@@ -115,20 +124,26 @@ def _check_out_path(out_path: str | Path) -> Path:
 
 
 def _draw_trend(ax: Any, summaries: list[dict[str, Any]], key: str, title: str,
-                ylabel: str) -> None:
+                ylabel: str, mark: int | None = None) -> None:
     xs = [s["index"] + 1 for s in summaries]
     ys = [np.nan if s[key] is None else float(s[key]) for s in summaries]
+    if mark is not None:  # the session whose hand paths are shown next to the trends
+        ax.axvline(mark + 1, color="0.6", lw=1, ls=":", zorder=0)
     ax.plot(xs, ys, "o-", color="tab:blue")
     ax.set_title(title, fontsize=10)
     ax.set_ylabel(ylabel)
     ax.set_xlabel("session")
     ax.set_xticks(xs)
+    ax.ticklabel_format(axis="y", style="sci", scilimits=(-3, 4), useOffset=False)
     ax.grid(True, alpha=0.3)
     if all(np.isnan(ys)):
         ax.text(0.5, 0.5, "no data", transform=ax.transAxes, ha="center", va="center")
 
 
-def _draw_trends(axes: list[Any], summaries: list[dict[str, Any]]) -> None:
+def _draw_trends(axes: list[Any], summaries: list[dict[str, Any]],
+                 mark: int | None = None) -> None:
+    """The six trend panels (``TRENDS``) on ``axes``; ``mark``: a session index to mark
+    with a dotted vertical line."""
     has_grip = any(s["grip_max_n"] is not None for s in summaries)
     for ax, (key, title, ylabel) in zip(axes, TRENDS, strict=True):
         if key == "grip_max_n" and not has_grip:
@@ -137,20 +152,25 @@ def _draw_trends(axes: list[Any], summaries: list[dict[str, Any]]) -> None:
                     "(no trial carries grip_max_n)", transform=ax.transAxes,
                     ha="center", va="center", fontsize=9, wrap=True)
             continue
-        _draw_trend(ax, summaries, key, title, ylabel)
+        _draw_trend(ax, summaries, key, title, ylabel, mark)
 
 
 def _draw_paths(ax_xy: Any, ax_yz: Any, records: Records,
-                latest: dict[str, Any] | None) -> None:
+                latest: dict[str, Any] | None, which: str = "latest session",
+                legend: bool = True, title_size: float = 9, title_sep: str = ", "
+                ) -> None:
+    """The hand paths (x-y and y-z projections, one line per trial; failed trials
+    dashed) of the session summarised by ``latest`` (None: no session), titled
+    "``which`` #n (task, date)"."""
     for ax, (la, lb) in ((ax_xy, ("x [m]", "y [m]")), (ax_yz, ("y [m]", "z [m]"))):
         ax.set_xlabel(la)
         ax.set_ylabel(lb)
         ax.grid(True, alpha=0.3)
         ax.set_aspect("equal", adjustable="datalim")
-    title = "latest session" if latest is None else \
-        f"latest session #{latest['index'] + 1} ({latest['task']}, {latest['date']})"
-    ax_xy.set_title(f"Hand paths x-y, {title}", fontsize=9)
-    ax_yz.set_title(f"Hand paths y-z, {title}", fontsize=9)
+    title = which if latest is None else \
+        f"{which} #{latest['index'] + 1} ({latest['task']}, {latest['date']})"
+    ax_xy.set_title(f"Hand paths x-y{title_sep}{title}", fontsize=title_size)
+    ax_yz.set_title(f"Hand paths y-z{title_sep}{title}", fontsize=title_size)
     drawn = 0
     if latest is not None:
         for t in records.trials_for(latest["session_id"]):
@@ -165,7 +185,7 @@ def _draw_paths(ax_xy: Any, ax_yz: Any, records: Records,
         for ax in (ax_xy, ax_yz):
             ax.text(0.5, 0.5, "no hand-path samples", transform=ax.transAxes,
                     ha="center", va="center")
-    elif drawn <= 12:
+    elif legend and drawn <= 12:
         ax_xy.legend(fontsize=6, loc="best")
 
 
@@ -190,20 +210,30 @@ def _header(patient: dict[str, Any], summaries: list[dict[str, Any]]) -> str:
             f"{summaries[-1]['date']} (UTC)")
 
 
+def _check_db(db_path: str | Path) -> None:
+    if not Path(db_path).exists():  # Records would create an empty database
+        raise ValueError(f"no records database at {str(db_path)!r}")
+
+
+def _load(records: Records, patient_id: str
+          ) -> tuple[dict[str, Any], list[dict[str, Any]]]:
+    """(patient, session summaries); an unknown patient is a ``ValueError``."""
+    try:
+        patient = records.get_patient(patient_id)
+    except LookupError as e:
+        raise ValueError(f"unknown patient {patient_id!r}") from e
+    return patient, session_summaries(records, patient_id)
+
+
 def build_report(db_path: str | Path, patient_id: str, out_path: str | Path) -> Path:
     """Write the progress report of ``patient_id`` from the records at ``db_path`` to
     ``out_path`` (``.pdf``: several pages; ``.png``: one tall figure) and return its path.
     A bad suffix or an unknown patient is a ``ValueError`` (nothing is written); a patient
     without sessions gets a report that says so."""
     out = _check_out_path(out_path)
-    if not Path(db_path).exists():  # Records would create an empty database
-        raise ValueError(f"no records database at {str(db_path)!r}")
+    _check_db(db_path)
     with Records(db_path) as records:
-        try:
-            patient = records.get_patient(patient_id)
-        except LookupError as e:
-            raise ValueError(f"unknown patient {patient_id!r}") from e
-        summaries = session_summaries(records, patient_id)
+        patient, summaries = _load(records, patient_id)
 
         import matplotlib
 
@@ -257,4 +287,111 @@ def build_report(db_path: str | Path, patient_id: str, out_path: str | Path) -> 
             fig.tight_layout(rect=(0, 0, 1, 0.96))
             fig.savefig(out, dpi=80)
             plt.close(fig)
+    return out
+
+
+#: report_image: the smallest image it draws [px]; the sizes (w, h) of a landscape and a
+#: portrait image at which the fonts have their nominal point sizes (100 dpi; the dpi
+#: scales with the image)
+IMAGE_MIN_PX = 200
+IMAGE_NOMINAL_PX = (1200, 560)
+IMAGE_NOMINAL_PORTRAIT_PX = (800, 1000)
+
+
+def _check_size(size_px: Any) -> tuple[int, int]:
+    try:
+        w, h = (int(v) for v in size_px)
+        ok = (w, h) == tuple(size_px)
+    except (TypeError, ValueError):
+        ok = False
+    if not ok or w < IMAGE_MIN_PX or h < IMAGE_MIN_PX:
+        raise ValueError(f"size_px must be two whole numbers of pixels (width, height), "
+                         f"each at least {IMAGE_MIN_PX}, got {size_px!r}")
+    return w, h
+
+
+def _pick_session(summaries: list[dict[str, Any]], patient_id: str,
+                  session_id: int | None) -> dict[str, Any] | None:
+    if session_id is None:
+        return summaries[-1] if summaries else None
+    for s in summaries:
+        if s["session_id"] == session_id:
+            return s
+    raise ValueError(f"session {session_id!r} is not a session of patient {patient_id!r}; "
+                     f"its sessions: {[s['session_id'] for s in summaries] or 'none'}")
+
+
+def draw_summary(fig: Any, records: Records, patient: dict[str, Any],
+                 summaries: list[dict[str, Any]], session: dict[str, Any] | None) -> None:
+    """The one-screen summary on ``fig`` (a matplotlib ``Figure``): the header, the six
+    trend panels and the hand paths of ``session`` (marked on the trends). Landscape
+    figures put the paths in a column at the right, others in a row below."""
+    w, h = fig.get_size_inches()
+    if not summaries:
+        fig.text(0.5, 0.55, _header(patient, summaries), ha="center", va="center",
+                 fontsize=13)
+        return
+    latest = session is summaries[-1]
+    if w >= 1.4 * h:
+        grid = _grid(fig, 2, 4, width_ratios=(1, 1, 1, 1.15))
+        trend_axes = [fig.add_subplot(grid[r, c]) for r in range(2) for c in range(3)]
+        path_axes = (fig.add_subplot(grid[0, 3]), fig.add_subplot(grid[1, 3]))
+    else:
+        grid = _grid(fig, 4, 2, height_ratios=(1, 1, 1, 1.3))
+        trend_axes = [fig.add_subplot(grid[r, c]) for r in range(3) for c in range(2)]
+        path_axes = (fig.add_subplot(grid[3, 0]), fig.add_subplot(grid[3, 1]))
+    _draw_trends(trend_axes, summaries, mark=None if session is None else session["index"])
+    _draw_paths(path_axes[0], path_axes[1], records, session,
+                which="latest session" if latest else "session", legend=False,
+                title_size=8, title_sep="\n")
+    fig.suptitle(_header(patient, summaries), fontsize=11, y=1.0 - 0.08 / h)
+
+
+#: report_image's margins [in] (at its dpi the fonts' point sizes are fixed in inches):
+#: left, right, bottom, top (two header lines), and the gaps between panels
+_MARGINS_IN = (0.75, 0.15, 0.5, 0.72)
+_GAPS_IN = (0.85, 0.8)
+
+
+def _grid(fig: Any, nrows: int, ncols: int, **ratios: Any) -> Any:
+    """A gridspec with fixed margins and gaps in inches: matplotlib's layout engines
+    (tight, constrained) measure every text first and took ~0.4 s of a 0.8 s image."""
+    w, h = fig.get_size_inches()
+    left, right, bottom, top = _MARGINS_IN
+    gap_w, gap_h = _GAPS_IN
+    ax_w = max(0.1, (w - left - right - (ncols - 1) * gap_w) / ncols)
+    ax_h = max(0.1, (h - bottom - top - (nrows - 1) * gap_h) / nrows)
+    return fig.add_gridspec(nrows, ncols, left=left / w, right=1.0 - right / w,
+                            bottom=bottom / h, top=1.0 - top / h, wspace=gap_w / ax_w,
+                            hspace=gap_h / ax_h, **ratios)
+
+
+def report_image(db_path: str | Path, patient_id: str, size_px: tuple[int, int],
+                 session_id: int | None = None) -> np.ndarray:
+    """The one-screen summary of ``patient_id`` (``draw_summary``: trends over sessions
+    and the hand paths of ``session_id``, default the latest session) drawn off-screen
+    with matplotlib's Agg canvas at ``size_px`` = (width, height) pixels: an RGB
+    ``uint8`` array of shape (height, width, 3). A missing database, an unknown patient,
+    a session that is not the patient's, or a size under ``IMAGE_MIN_PX`` is a
+    ``ValueError``; a patient without sessions gets an image that says so."""
+    w, h = _check_size(size_px)
+    _check_db(db_path)
+    with Records(db_path) as records:
+        patient, summaries = _load(records, patient_id)
+        session = _pick_session(summaries, patient_id, session_id)
+
+        from matplotlib.backends.backend_agg import FigureCanvasAgg
+        from matplotlib.figure import Figure
+
+        nw, nh = IMAGE_NOMINAL_PX if w >= 1.4 * h else IMAGE_NOMINAL_PORTRAIT_PX
+        dpi = 100.0 * min(w / nw, h / nh)
+        dpi = min(200.0, max(40.0, dpi))
+        fig = Figure(figsize=(w / dpi, h / dpi), dpi=dpi)
+        canvas = FigureCanvasAgg(fig)
+        draw_summary(fig, records, patient, summaries, session)
+    canvas.draw()
+    rgba = np.asarray(canvas.buffer_rgba())
+    out = np.full((h, w, 3), 255, dtype=np.uint8)  # exact size even if Agg rounds
+    ch, cw = min(h, rgba.shape[0]), min(w, rgba.shape[1])
+    out[:ch, :cw] = rgba[:ch, :cw, :3]
     return out

@@ -1,4 +1,5 @@
-"""Progress reports (issue 5, "Reports"): the numbers behind the plots and the files."""
+"""Progress reports (issue 5, "Reports"): the numbers behind the plots, the files, and the
+one-screen image for the window."""
 
 from __future__ import annotations
 
@@ -12,7 +13,7 @@ import pytest
 from game.session import run_headless_session
 from therapy.metrics import workspace_volume
 from therapy.records import Records
-from therapy.reports import build_report, session_summaries
+from therapy.reports import build_report, report_image, session_summaries
 
 
 @pytest.fixture(scope="module")
@@ -148,3 +149,57 @@ def test_no_matplotlib_at_import() -> None:
     out = subprocess.run([sys.executable, "-c", code], cwd=root, capture_output=True,
                          text=True, check=True)
     assert out.stdout.strip() == "False"
+
+
+@pytest.mark.parametrize("size", [(1200, 560), (760, 410), (600, 800)])
+def test_report_image_size_dtype_and_content(db: Path, size: tuple[int, int]) -> None:
+    img = report_image(db, "p1", size)
+    w, h = size
+    assert img.shape == (h, w, 3) and img.dtype == np.uint8
+    assert img.flags["C_CONTIGUOUS"]
+    assert img.std() > 10.0  # not blank
+    # the trend lines (matplotlib's tab:blue) and the path lines are drawn
+    blue = np.all(np.abs(img.astype(int) - (31, 119, 180)) < 30, axis=2)
+    assert blue.mean() > 0.002
+
+
+def test_report_image_session_choice(db: Path) -> None:
+    with Records(db) as r:
+        ids = [s["id"] for s in r.sessions_for("p1")]
+    latest = report_image(db, "p1", (900, 420))
+    assert np.array_equal(report_image(db, "p1", (900, 420), session_id=ids[-1]), latest)
+    first = report_image(db, "p1", (900, 420), session_id=ids[0])
+    assert not np.array_equal(first, latest)  # other hand paths, other marker
+    with pytest.raises(ValueError, match="not a session of patient 'p1'"):
+        report_image(db, "p1", (900, 420), session_id=max(ids) + 100)
+
+
+def test_report_image_errors(db: Path, tmp_path: Path) -> None:
+    with pytest.raises(ValueError, match="unknown patient 'nobody'"):
+        report_image(db, "nobody", (800, 400))
+    with pytest.raises(ValueError, match="no records database"):
+        report_image(tmp_path / "none.sqlite3", "p1", (800, 400))
+    assert not (tmp_path / "none.sqlite3").exists()
+    for bad in [(0, 400), (800, 10), (800.5, 400), "800x400", (800,)]:
+        with pytest.raises(ValueError, match="size_px"):
+            report_image(db, "p1", bad)
+
+
+def test_report_image_without_sessions(db: Path) -> None:
+    img = report_image(db, "empty", (800, 400))
+    assert img.shape == (400, 800, 3)
+    assert 0.5 < img.std() and (img == 255).all(axis=2).mean() > 0.9  # a line of text
+
+
+def test_report_image_leaves_pyplot_alone(db: Path) -> None:
+    """Drawn on its own Agg canvas: no pyplot figure is created (none to leak or close),
+    and the process's matplotlib backend is not switched."""
+    import matplotlib
+
+    backend = matplotlib.get_backend()
+    import matplotlib.pyplot as plt
+
+    before = plt.get_fignums()
+    report_image(db, "p1", (800, 400))
+    assert plt.get_fignums() == before
+    assert matplotlib.get_backend() == backend
