@@ -11,7 +11,11 @@ as a convex hull (scipy.spatial.ConvexHull) with its volume [m³], an axis-align
 given, the per-joint range of motion. Tasks lay themselves out in
 `scale_layout_workspace(result)`, so a patient with a small reach still plays the whole
 game. `goal_for` gives the `therapy.intent.Goal` a virtual patient aims at to run the
-protocol headless.
+protocol headless; `run_headless_calibration` runs it closed-loop with a virtual patient
+on a simulated robot. `save_calibration` stores a result with its own "calibration"
+session in `therapy.records`, and `latest_layout_workspace` turns a patient's latest
+stored calibration on a robot back into the layout box (`layout_box`, clipped to the
+robot's nominal box).
 
 Frame: the robot base frame, x lateral (right), y forward, z up; SI units throughout.
 """
@@ -300,19 +304,33 @@ class Calibrator:
                                  origin=self._origin.copy(), joint_rom=rom)
 
 
-def scale_layout_workspace(result: CalibrationResult, inset: float = 0.1,
-                           bounds: Workspace | None = None) -> Workspace:
-    """The box tasks lay out in: the calibrated box shrunk by `inset` (a fraction of each
-    edge, split over both sides) so unit-cube corners are comfortably reachable, clipped
-    to `bounds` (e.g. the robot's nominal box) when given, never below MIN_EDGE_M."""
+def layout_box(lower: np.ndarray, upper: np.ndarray, inset: float = 0.1,
+               bounds: Workspace | None = None) -> Workspace:
+    """The box tasks lay out in, from a calibrated box (lower, upper) [m]: clipped to
+    `bounds` (e.g. the robot's nominal box) when given, shrunk by `inset` (a fraction of
+    each edge, split over both sides) so unit-cube corners are comfortably reachable,
+    never below MIN_EDGE_M per edge, and (with `bounds`) always inside `bounds` — a box
+    that grew to the minimum edge, or one that misses `bounds`, is moved into it."""
     if not 0.0 <= inset < 1.0:
         raise ValueError(f"inset must be in [0, 1), got {inset}")
-    lo, hi = result.box.lower.copy(), result.box.upper.copy()
+    lo = np.asarray(lower, dtype=float).reshape(3).copy()
+    hi = np.asarray(upper, dtype=float).reshape(3).copy()
+    if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))):
+        raise ValueError(f"calibrated box corners must be finite, got {lo}, {hi}")
     if bounds is not None:
         lo, hi = np.maximum(lo, bounds.lower), np.minimum(hi, bounds.upper)
-    mid, half = 0.5 * (lo + hi), 0.5 * (hi - lo) * (1.0 - inset)
+    mid, half = 0.5 * (lo + hi), 0.5 * np.abs(hi - lo) * (1.0 - inset)
     half = np.maximum(half, 0.5 * MIN_EDGE_M * (1 + 1e-9))
+    if bounds is not None:
+        half = np.minimum(half, 0.5 * bounds.size)
+        mid = np.clip(mid, bounds.lower + half, bounds.upper - half)
     return Workspace(mid - half, mid + half)
+
+
+def scale_layout_workspace(result: CalibrationResult, inset: float = 0.1,
+                           bounds: Workspace | None = None) -> Workspace:
+    """The box tasks lay out in for a calibration: `layout_box` of its fitted box."""
+    return layout_box(result.box.lower, result.box.upper, inset, bounds)
 
 
 def goal_for(direction: str, workspace_or_centre: Workspace | np.ndarray, distance: float,
@@ -327,3 +345,119 @@ def goal_for(direction: str, workspace_or_centre: Workspace | np.ndarray, distan
     if key is None:
         key = CALIBRATION_DIRECTIONS.index(direction) + 1
     return Goal(key, centre + distance * unit, tolerance_m=tolerance_m)
+
+
+#: the headless protocol: the standard one (a step ends on the release or its timeout).
+#: Not `advance_on_hold`: a weak, slow virtual patient still creeps outwards at the
+#: radius of a hold, so ending a step at its first hold underestimates its reach (exo5,
+#: severe: a 5 cm instead of a 9 cm vertical edge); the price is the full timeout per
+#: step (the virtual patient keeps pushing, so it never "releases"): 90 s simulated.
+HEADLESS_PROTOCOL = CalibrationProtocol()
+
+
+def run_headless_calibration(robot: str, patient: str, seed: int = 0,
+                             protocol: CalibrationProtocol | None = None
+                             ) -> CalibrationResult:
+    """Run the protocol closed-loop with the virtual patient preset `patient` on the
+    simulated `robot` in lockstep (1 kHz servo, 60 Hz protocol frame) and return the
+    measured workspace. The robot renders gravity compensation only; per step the
+    patient aims at the nominal box's face in the step's direction (from the box centre,
+    the calibration origin) and reaches as far as its own arm lets it. `protocol`
+    defaults to `HEADLESS_PROTOCOL` (the standard protocol; a step ends on its timeout).
+    Deterministic for a given seed."""
+    from device.fields import GravityCompensation
+    from device.robots import load_robot
+    from device.servo import LockstepDriver
+    from device.sim import SimBackend
+    from therapy.virtual_patient import VirtualPatient, preset
+    from therapy.workspace import default_workspace
+
+    params = preset(patient)
+    proto = protocol or HEADLESS_PROTOCOL
+    rob = load_robot(robot)
+    ws = default_workspace(rob)
+    backend = SimBackend(rob, seed=seed)
+    vp = VirtualPatient(params, ws, np.random.default_rng(seed),
+                        grip_full_scale_n=backend.grip_full_scale_n)
+    cal = Calibrator(proto, origin=ws.centre)
+    # every step ends by its timeout at the latest; the bound only guards the loop
+    max_frames = int(np.ceil(len(proto.directions) * (proto.step_timeout_s + 1.0) * 60.0))
+    with LockstepDriver(backend) as drv:
+        drv.set_field(GravityCompensation())
+        state = drv.step(1)
+        for k in range(max_frames):
+            if cal.done:
+                break
+            d = cal.direction
+            unit = direction_vector(d)
+            axis = int(np.argmax(np.abs(unit)))
+            goal = goal_for(d, ws, 0.5 * float(ws.size[axis]))  # the nominal box's face
+            drv.set_human(vp.act(state, goal))
+            drv.keepalive()
+            state = drv.step(round((k + 1) * 1000 / 60) - round(k * 1000 / 60))
+            cal.update(state.t, state.position, state.q)
+    if not cal.done:  # unreachable with a finite timeout; keep the result well-defined
+        raise RuntimeError("headless calibration did not finish")
+    return cal.result()
+
+
+def rom_dict(result: CalibrationResult, joint_names: list[str] | tuple[str, ...]
+             ) -> dict[str, list[float]]:
+    """Per-joint range of motion {joint_name: [min_rad, max_rad]} ({} without angles)."""
+    if result.joint_rom is None:
+        return {}
+    rom = np.asarray(result.joint_rom, dtype=float)
+    if len(joint_names) != len(rom):
+        raise ValueError(f"{len(joint_names)} joint names for {len(rom)} joint ranges")
+    return {str(n): [float(a), float(b)] for n, (a, b) in zip(joint_names, rom, strict=True)}
+
+
+def save_calibration(records, patient_id: str, result: CalibrationResult, robot_name: str,
+                     joint_names: list[str] | tuple[str, ...]) -> tuple[int, int]:
+    """Store `result` in `records` (a `therapy.records.Records`): a session (mode
+    "calibration" on `robot_name`, the summary as its params), the calibration (hull
+    vertices, volume [m³], per-joint ROM {joint: [min_rad, max_rad]}, the fitted box)
+    linked to it; the session is ended. Returns (session_id, calibration_id)."""
+    rom = rom_dict(result, joint_names)
+    summary = result.to_dict()
+    summary.pop("hull_vertices")
+    summary["complete"] = result.complete
+    sid = records.start_session(patient_id, robot_name, "calibration", summary)
+    cid = records.add_calibration(patient_id, result.hull_vertices, result.volume_m3,
+                                  rom=rom, session_id=sid,
+                                  box=(result.box.lower, result.box.upper))
+    records.end_session(sid)
+    return sid, cid
+
+
+def latest_calibration(records, patient_id: str, robot: str) -> dict | None:
+    """The latest stored calibration (a `Records.calibrations_for` row) of `patient_id`
+    whose session was on `robot` and that has a box; None if there is none (also for an
+    unknown patient)."""
+    from therapy.records import UnknownRecordError
+
+    try:
+        rows = records.calibrations_for(patient_id)
+    except UnknownRecordError:
+        return None
+    for row in reversed(rows):  # ordered by created_at, id: the latest last
+        if row["box"] is None or row["session_id"] is None:
+            continue
+        if records.get_session(row["session_id"])["robot"] == robot:
+            return row
+    return None
+
+
+def latest_layout_workspace(records, patient_id: str, robot: str, inset: float = 0.1
+                            ) -> Workspace | None:
+    """The layout box of the latest calibration of `patient_id` on `robot` (see
+    `latest_calibration`): its stored box through `layout_box`, clipped to the robot's
+    nominal box; None if there is none."""
+    row = latest_calibration(records, patient_id, robot)
+    if row is None:
+        return None
+    from device.robots import load_robot
+    from therapy.workspace import default_workspace
+
+    box = np.asarray(row["box"], dtype=float)
+    return layout_box(box[0], box[1], inset, default_workspace(load_robot(robot)))

@@ -39,7 +39,10 @@ nothing, while lifted or off the arm) and slowed by the space's damping; at most
 Levels lay the arm out longer and more diagonally (level 1 keeps the waypoints within unit
 coordinates [0.2, 0.8] of the workspace plane, level 5 within [0.08, 0.92]), narrow the
 tolerances and shorten the time. Scene lengths are in scene metres; the in-plane device
-distances (`max_off_arm_mm`) are in device units.
+distances (`max_off_arm_mm`) are in device units. In a small (calibrated) workspace the
+scene keeps its layout, so the band that counts as on the arm (half its width plus the
+lateral tolerance) is at least `MIN_ZONE_DEVICE_M` of device travel either side of the
+midline (as the eating task's zones).
 """
 
 from __future__ import annotations
@@ -71,6 +74,8 @@ HALF_WIDTH_M = (0.055, 0.068, 0.085)
 #: arriving at a waypoint [scene m].
 LATERAL_TOL_M = (0.050, 0.042, 0.035, 0.028, 0.022)
 ALONG_TOL_M = (0.070, 0.065, 0.060, 0.055, 0.050)
+#: the on-arm band spans at least this much device travel either side of the midline [m]
+MIN_ZONE_DEVICE_M = 0.020
 #: Target cell length along the arm [scene m]; the sponge's reach along the arm on either
 #: side of the hand (what one position washes) [scene m]; sponge half extents [scene m].
 CELL_M = 0.045
@@ -153,7 +158,9 @@ class ArmWashTask(Task):
         self.arm_cum = _cumulative(self.arm_scene)
         self.length_m = self.arm_cum[-1]
         self.elbow_s = self.arm_cum[1]
-        self.lateral_tol_m = LATERAL_TOL_M[i]
+        gx, gy = self.map.scene_gain()
+        self.lateral_tol_m = max(LATERAL_TOL_M[i],
+                                 MIN_ZONE_DEVICE_M * max(gx, gy) - min(HALF_WIDTH_M))
         self.along_tol_m = ALONG_TOL_M[i]
         # device heights [m] and the in-plane device polyline [m]
         zaxis = self.map.axes[2]

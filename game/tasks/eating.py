@@ -32,7 +32,10 @@ strategy's calm speed, so assistance does not fling the food off the spoon).
 
 Levels widen the layout towards the workspace edges, make the bowl shallower, load more
 pieces and shorten the trial time. Capture zones are at least `MIN_ZONE_DEVICE_M` of
-device travel on any robot, and every goal's tolerance lies inside its zone.
+device travel on any robot, and every goal's tolerance lies inside its zone. In a small
+(calibrated) workspace those zones take much of the scene: the plate then stays at least
+`PLATE_MIN_Y_M` above the floor (the dip point rises) and inside the scene (the dip point
+moves towards the patient).
 """
 
 from __future__ import annotations
@@ -82,6 +85,10 @@ PLATE_T_M = 0.012
 HOLDER_HALF_M = 0.065
 #: every capture zone spans at least this much device travel on each in-plane axis [m]
 MIN_ZONE_DEVICE_M = 0.020
+#: the plate stays this high above the floor and its rim this far inside the scene's right
+#: side [scene m], however large the food zone grows in a small workspace
+PLATE_MIN_Y_M = 0.04
+PLATE_MARGIN_M = 0.01
 #: grasp zone radius around the spoon's grip point [scene m]
 GRASP_R_M = 0.09
 #: grip the task asks for while holding the spoon [N] (≥ GRASP_N)
@@ -161,8 +168,13 @@ class EatingTask(Task):
                              max(GRASP_R_M, MIN_ZONE_DEVICE_M * gy))
         self.food_half_m = max(FOOD_HALF_M, MIN_ZONE_DEVICE_M * gx)
         self.food_h_m = max(FOOD_H_M, MIN_ZONE_DEVICE_M * gy)
-        # the hand's goal points in unit coordinates → scene
-        self._dip_u = (0.5 + s - 0.03, 0.5 - 0.9 * s)
+        # the hand's goal points in unit coordinates → scene; in a small workspace the food
+        # zone is large, and the dip point moves so the plate stays above the floor and
+        # inside the scene
+        plate_half = self.food_half_m + 0.06
+        dip_x = min(w * (0.5 + s - 0.03), w - PLATE_MARGIN_M - 0.02 - plate_half + HANDLE_M)
+        dip_y = max(h * (0.5 - 0.9 * s), PLATE_MIN_Y_M + d + SPOON_R_M + 0.3 * self.food_h_m)
+        self._dip_u = (dip_x / w, dip_y / h)
         mouth_hand = (w * (0.5 - 0.86 * s), h * (0.5 + 0.9 * s))
         self.mouth_hand = mouth_hand
         self.mouth = (mouth_hand[0] + self.bowl_centre_local[0],
@@ -172,7 +184,6 @@ class EatingTask(Task):
         self.plate_y = dip_hand_y - d - SPOON_R_M - 0.3 * self.food_h_m
         self.rest_hand_y = self.plate_y + d + SPOON_R_M  # bowl bottom on the plate
         self.plate_cx = w * self._dip_u[0] - HANDLE_M
-        plate_half = self.food_half_m + 0.06
         self.plate_x = (self.plate_cx - plate_half, self.plate_cx + plate_half)
         self.holder_x = (self.plate_x[0] - 2 * HOLDER_HALF_M, self.plate_x[0])
         self.table_y = self.plate_y - PLATE_T_M

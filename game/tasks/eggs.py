@@ -26,7 +26,10 @@ carton. Used eggs are replaced, so the session runs to its duration.
 Levels widen the layout towards the workspace edges, narrow the grip band, raise the
 crack speed, shrink the capture zones and shorten the trial time. The rim point is where
 the hand is when the held egg's underside touches the rim lip (lip height + the egg's
-half height), so the felt wall and the drawn contact coincide.
+half height), so the felt wall and the drawn contact coincide. In a small (calibrated)
+workspace the scene keeps its layout, so its zones shrink in device terms; the capture
+zone at an egg, the depth tolerance and the rim zone span at least `MIN_ZONE_DEVICE_M` of
+device travel on every axis, as in the eating task.
 """
 
 from __future__ import annotations
@@ -59,6 +62,8 @@ DEPTH_TOL = (0.25, 0.22, 0.19, 0.16, 0.13)
 RIM_ZONE_M = (0.10, 0.09, 0.08, 0.07, 0.06)
 #: tolerance of the hover and tap goals [device m]
 HOVER_TOL_M = (0.030, 0.027, 0.024, 0.021, 0.018)
+#: every capture zone spans at least this much device travel per axis [m] (semi-axis)
+MIN_ZONE_DEVICE_M = 0.020
 
 # ---------------------------------------------------------------- scene geometry
 #: egg semi-axes [scene m] (drawn as an ellipse; the falling body is a polygon of it)
@@ -80,9 +85,12 @@ PAN_W_M = 0.30
 PAN_H_M = 0.07
 #: the pan stands at the middle depth (unit)
 PAN_DEPTH = 0.5
-#: hover height above the rim [device m]: HOVER_M, at most HOVER_FRACTION of the z edge
+#: hover height above the rim [device m]: HOVER_M, at most HOVER_FRACTION of the z edge,
+#: but (within the level's spread) at least HOVER_RUNUP_M: a tap needs a run-up to reach
+#: the crack speed, also in a low (calibrated) workspace
 HOVER_M = 0.06
 HOVER_FRACTION = 0.25
+HOVER_RUNUP_M = 0.04
 #: a tap aims this far past the rim point [device m]
 TAP_EXTENT_M = 0.03
 #: the rim surface switches on only with the hand at most this far below it [device m]
@@ -164,9 +172,11 @@ class EggsTask(Task):
         s = SPREAD[i]
         self.band_n = GRIP_BAND_N[i]
         self.v_crack_mps = V_CRACK_MPS[i]
-        self.capture_m = CAPTURE_M[i]
-        self.depth_tol = DEPTH_TOL[i]
-        self.rim_zone_m = RIM_ZONE_M[i]
+        gx, gy = self.map.scene_gain()
+        depth_size = float(self.workspace.size[self.map.axes[2]])
+        self.capture_m = max(CAPTURE_M[i], MIN_ZONE_DEVICE_M * max(gx, gy))
+        self.depth_tol = max(DEPTH_TOL[i], MIN_ZONE_DEVICE_M / depth_size)
+        self.rim_zone_m = max(RIM_ZONE_M[i], MIN_ZONE_DEVICE_M * gx)
         lo_n, hi_n = self.band_n
         self.grip = GripDetector(grasp_n=lo_n, release_n=0.95 * lo_n)
         # carton on the table, left
@@ -195,11 +205,15 @@ class EggsTask(Task):
         self.rim_point_m = as_point(rim)
         ws = self.workspace
         z_top = float(ws.lower[2] + (0.5 + s) * ws.size[2])
-        self.hover_m = max(0.02, min(HOVER_M, HOVER_FRACTION * float(ws.size[2]),
+        self.hover_m = max(0.02, min(max(HOVER_RUNUP_M,
+                                         min(HOVER_M, HOVER_FRACTION * float(ws.size[2]))),
                                      z_top - self.rim_point_m[2]))
         self.hover_point_m = (self.rim_point_m[0], self.rim_point_m[1],
                               self.rim_point_m[2] + self.hover_m)
-        self.hover_tol_m = min(HOVER_TOL_M[i], 0.4 * self.hover_m)
+        # the settle zone keeps clear of the rim; in a low workspace (a hover below 5 cm)
+        # it may reach up to 0.7 of the hover height, at most MIN_ZONE_DEVICE_M
+        self.hover_tol_m = min(HOVER_TOL_M[i], max(0.4 * self.hover_m,
+                                                   min(MIN_ZONE_DEVICE_M, 0.7 * self.hover_m)))
         # eggs
         self.eggs: list[Egg | None] = [None] * len(self.slots)
         self._refill()

@@ -7,7 +7,10 @@ table. Each trial: reach the highlighted item (the right depth too), close the h
 (grip ≥ `GRASP_N`), carry it over the basket and open the hand. An item released
 anywhere else drops: it becomes a free pymunk body and falls under gravity, and the trial
 fails. Levels widen the layout towards the workspace edges, shrink the capture zone and
-shorten the trial time.
+shorten the trial time. In a small (calibrated) workspace the scene keeps its layout, so
+its zones shrink in device terms; the capture zone, the depth tolerance and the zone over
+the basket where a release counts (the basket widens with it) span at least
+`MIN_ZONE_DEVICE_M` of device travel on every axis, as in the eating task.
 """
 
 from __future__ import annotations
@@ -35,6 +38,11 @@ DEPTHS = (0.30, 0.70)
 #: firm grip the task asks for [N]
 HOLD_N = 2.0 * GRASP_N
 POINTS = 10
+#: every capture zone spans at least this much device travel per axis [m] (semi-axis)
+MIN_ZONE_DEVICE_M = 0.020
+#: default zone over the basket where a release counts: half width around the basket's
+#: middle and height above the drop point [scene m]
+BASKET_ZONE_M = (0.12, 0.125)
 
 
 @dataclass
@@ -59,13 +67,21 @@ class ShelvesTask(Task):
         s = SPREAD[self.level - 1]
         lo_x, hi_x = (0.5 - s) * w, (0.5 + s) * w
         lo_y, hi_y = (0.5 - s) * h, (0.5 + s) * h
-        self.capture_m = CAPTURE_M[self.level - 1]
-        self.depth_tol = DEPTH_TOL[self.level - 1]
+        gx, gy = self.map.scene_gain()
+        depth_size = float(self.workspace.size[self.map.axes[2]])
+        self.capture_m = max(CAPTURE_M[self.level - 1], MIN_ZONE_DEVICE_M * max(gx, gy))
+        self.depth_tol = max(DEPTH_TOL[self.level - 1], MIN_ZONE_DEVICE_M / depth_size)
+        #: the zone over the basket where a release counts [scene m]: half width, height
+        #: above the drop point
+        self.basket_zone_m = (max(BASKET_ZONE_M[0], MIN_ZONE_DEVICE_M * gx),
+                              max(BASKET_ZONE_M[1], MIN_ZONE_DEVICE_M * gy))
         space = self.space
         # table / floor, basket on the left, shelf unit on the right
         self.floor_y = lo_y - 0.06
         floor = pymunk.Segment(space.static_body, (0.0, self.floor_y), (w, self.floor_y), 0.01)
-        self.basket = (lo_x - 0.02, lo_x + 0.26, self.floor_y, self.floor_y + 0.14)
+        half = self.basket_zone_m[0] + 0.02
+        cx = max(lo_x + 0.12, half + 0.04)  # a wider basket stays inside the scene
+        self.basket = (cx - half, cx + half, self.floor_y, self.floor_y + 0.14)
         bx0, bx1, by0, by1 = self.basket
         basket = [pymunk.Segment(space.static_body, (bx0, by0), (bx1, by0), 0.012),
                   pymunk.Segment(space.static_body, (bx0, by0), (bx0 - 0.02, by1), 0.012),
@@ -138,8 +154,9 @@ class ShelvesTask(Task):
         return 0.5 * (bx0 + bx1), by1 + ITEM_HALF_M + 0.05
 
     def over_basket(self, sx: float, sy: float) -> bool:
-        bx0, bx1, by0, by1 = self.basket
-        return bx0 + 0.02 < sx < bx1 - 0.02 and by0 < sy < by1 + 0.22
+        bx0, bx1, by0, _ = self.basket
+        _, drop_y = self.basket_drop_point()
+        return bx0 + 0.02 < sx < bx1 - 0.02 and by0 < sy < drop_y + self.basket_zone_m[1]
 
     # -------------------------------------------------------------------- frame
     def step(self, dt: float, hand: HandState) -> None:
@@ -212,6 +229,8 @@ class ShelvesTask(Task):
             return Goal(self._key, p, tolerance_m=tol, grip_n=0.0, grip_at_goal_n=HOLD_N)
         bx, by = self.basket_drop_point()
         p = self.map.to_device(bx, by, DEPTHS[0])
+        gx, gy = self.map.scene_gain()  # the release lands inside the zone over the basket
+        tol = min(tol, 0.7 * min(self.basket_zone_m[0] / gx, self.basket_zone_m[1] / gy))
         return Goal(self._key, p, tolerance_m=tol, grip_n=HOLD_N, grip_at_goal_n=0.0)
 
     def field_request(self) -> FieldRequest:

@@ -18,7 +18,9 @@ When every patch is clean the stovetop gets a new pattern of dirt from the task'
 generator, so a session runs until its duration. The task keeps the cleaned fraction of
 the pattern's dirt (`coverage_pct`, 0–100 %) and its time series (`coverage_series`,
 every `COVERAGE_SAMPLE_S`). Levels spread the layout towards the workspace edges, make
-patches smaller and dirtier, shorten the trial time and raise the viscosity.
+patches smaller and dirtier, shorten the trial time and raise the viscosity. In a small
+(calibrated) workspace the scene keeps its layout, so a patch's radius is at least
+`MIN_ZONE_DEVICE_M` of device travel on every axis (as the eating task's zones).
 
 The goal is a "scrub" at the patch centre, pressed `PRESS_M` into the stovetop. The point
 the assist pulls to (`FieldRequest.goal_m`, see `ASSIST_STROKE_S`) is that goal, except
@@ -56,6 +58,8 @@ PATCH_R_M = (0.12, 0.11, 0.10, 0.09, 0.08)
 DIRT_M = (1.2, 1.3, 1.4, 1.5, 1.6)
 VISCOUS_NS_PER_M = (4.0, 6.0, 8.0, 10.0, 12.0)
 PATCHES = (5, 5, 6, 6, 7)
+#: a patch's radius spans at least this much device travel per axis [m]
+MIN_ZONE_DEVICE_M = 0.020
 #: a patch counts as clean at this fraction of its dirt removed
 CLEAN_FRACTION = 0.90
 #: coverage time-series sampling period [s]
@@ -125,7 +129,8 @@ class StoveTask(Task):
     def setup(self) -> None:
         lvl = self.level - 1
         self.spread = SPREAD[lvl]
-        self.patch_radius_m = PATCH_R_M[lvl]
+        gx, gy = self.map.scene_gain()
+        self.patch_radius_m = max(PATCH_R_M[lvl], MIN_ZONE_DEVICE_M * max(gx, gy))
         self.dirt_per_patch_m = DIRT_M[lvl]
         self.viscous_ns_per_m = VISCOUS_NS_PER_M[lvl]
         self.n_patches = PATCHES[lvl]
@@ -138,7 +143,6 @@ class StoveTask(Task):
         self.surface = ((float(c[0]), float(c[1]), self.surface_z_m), (0.0, 0.0, 1.0))
         #: scrub amplitude [m]: the patch radius as a device length
         self.extent_m = self.map.device_length(self.patch_radius_m)
-        gx, gy = self.map.scene_gain()
         self._max_slide_scene_mps = MAX_SLIDE_MPS * 0.5 * (gx + gy)
         # the sponge: a kinematic body that follows the hand
         w, h = self.scene_size_m

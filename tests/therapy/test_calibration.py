@@ -6,10 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from device.fields import GravityCompensation
 from device.robots import load_robot
-from device.servo import LockstepDriver
-from device.sim import SimBackend
 from therapy.calibration import (
     CALIBRATION_DIRECTIONS,
     CalibrationProtocol,
@@ -18,9 +15,13 @@ from therapy.calibration import (
     fit_box,
     goal_for,
     hull_of,
+    latest_layout_workspace,
+    layout_box,
+    run_headless_calibration,
+    save_calibration,
     scale_layout_workspace,
 )
-from therapy.virtual_patient import VirtualPatient, preset
+from therapy.records import Records
 from therapy.workspace import MIN_EDGE_M, Workspace, default_workspace
 
 FS = 50.0
@@ -129,25 +130,8 @@ def test_goal_for() -> None:
 
 
 def _calibrate(name: str, seed: int):
-    rob = load_robot("rehab3d")
-    ws = default_workspace(rob)
-    vp = VirtualPatient(preset(name), ws, np.random.default_rng(seed))
-    cal = Calibrator(CalibrationProtocol(advance_on_hold=True), origin=ws.centre)
-    with LockstepDriver(SimBackend(rob, seed=seed)) as drv:
-        drv.set_field(GravityCompensation())
-        state = drv.step(1)
-        for _ in range(8000):
-            if cal.done:
-                break
-            d = cal.direction
-            axis = int(np.argmax(np.abs(direction_vector(d))))
-            goal = goal_for(d, ws, 0.5 * ws.size[axis])  # the nominal box's face
-            drv.set_human(vp.act(state, goal))
-            drv.keepalive()
-            state = drv.step(16)
-            cal.update(state.t, state.position, state.q)
-    assert cal.done
-    return cal.result(), ws
+    ws = default_workspace(load_robot("rehab3d"))
+    return run_headless_calibration("rehab3d", name, seed), ws
 
 
 def test_closed_loop_severe_reaches_less_than_healthy() -> None:
@@ -164,3 +148,74 @@ def test_closed_loop_severe_reaches_less_than_healthy() -> None:
         assert ws.contains(lay.lower) and ws.contains(lay.upper)
     # the healthy patient reaches the nominal box's faces
     assert healthy.box.size == pytest.approx(ws.size, abs=0.02)
+
+
+def test_layout_box_clips_insets_and_stays_inside_bounds() -> None:
+    bounds = Workspace(ORG - [0.29, 0.2, 0.18], ORG + [0.29, 0.2, 0.18])
+    lay = layout_box(ORG - 0.1, ORG + 0.1, inset=0.1, bounds=bounds)
+    assert lay.size == pytest.approx(np.full(3, 0.18)) and lay.centre == pytest.approx(ORG)
+    # a box beyond the bounds is clipped to them first
+    lay = layout_box(ORG - 1.0, ORG + 1.0, inset=0.0, bounds=bounds)
+    assert lay.lower == pytest.approx(bounds.lower) and lay.upper == pytest.approx(bounds.upper)
+    # a sliver at the bounds' face grows to the minimum edge, inside the bounds
+    face = bounds.upper[0]
+    lay = layout_box(ORG + [0.2, -0.1, -0.1], [face + 0.1, ORG[1] + 0.1, ORG[2] + 0.1],
+                     inset=0.5, bounds=bounds)
+    assert lay.size[0] == pytest.approx(MIN_EDGE_M) and lay.upper[0] <= face + 1e-12
+    # a box entirely outside the bounds still yields a valid box inside them
+    lay = layout_box(ORG + [1.0, 1.0, 1.0], ORG + [1.2, 1.2, 1.2], bounds=bounds)
+    assert bounds.contains(lay.lower, 1e-12) and bounds.contains(lay.upper, 1e-12)
+    with pytest.raises(ValueError, match="inset"):
+        layout_box(ORG - 0.1, ORG + 0.1, inset=1.0)
+
+
+def _result(lower, upper) -> object:
+    """A complete calibration result with the box (lower, upper)."""
+    lo, hi = np.asarray(lower, dtype=float), np.asarray(upper, dtype=float)
+    proto = CalibrationProtocol(advance_on_hold=True)
+    cal = Calibrator(proto, origin=0.5 * (lo + hi))
+    t = 0.0
+    for i, d in enumerate(CALIBRATION_DIRECTIONS):
+        u = direction_vector(d)
+        axis = int(np.argmax(np.abs(u)))
+        p = 0.5 * (lo + hi)
+        p[axis] = hi[axis] if u[axis] > 0 else lo[axis]
+        t = _feed(cal, t, p, 3.2, q=np.array([0.1 * i, -0.2 * i, 0.3]))
+    assert cal.done
+    return cal.result()
+
+
+def test_save_calibration_and_latest_layout_per_robot(tmp_path) -> None:
+    nominal = default_workspace(load_robot("rehab3d"))
+    c = nominal.centre
+    small = _result(c - [0.08, 0.05, 0.04], c + [0.08, 0.05, 0.04])
+    smaller = _result(c - [0.04, 0.03, 0.03], c + [0.04, 0.03, 0.03])
+    joints = ["theta1", "theta2", "theta3"]
+    with Records(tmp_path / "r.sqlite3") as rec:
+        rec.ensure_patient("p1")
+        assert latest_layout_workspace(rec, "p1", "rehab3d") is None
+        assert latest_layout_workspace(rec, "nobody", "rehab3d") is None
+        sid, cid = save_calibration(rec, "p1", small, "rehab3d", joints)
+        sess = rec.get_session(sid)
+        assert sess["mode"] == "calibration" and sess["robot"] == "rehab3d"
+        assert sess["ended_at"] is not None and sess["params"]["complete"] is True
+        row = rec.calibrations_for("p1")[-1]
+        assert row["id"] == cid and row["session_id"] == sid
+        assert row["volume_m3"] == pytest.approx(small.volume_m3)
+        assert row["box"] == pytest.approx(np.array([small.box.lower, small.box.upper]))
+        assert set(row["rom"]) == set(joints)
+        assert row["rom"]["theta2"] == pytest.approx([-1.0, 0.0])
+        lay = latest_layout_workspace(rec, "p1", "rehab3d")
+        assert lay.size == pytest.approx(0.9 * small.box.size)
+        assert lay.centre == pytest.approx(small.box.centre)
+        # only calibrations on the asked robot count, and the latest wins
+        assert latest_layout_workspace(rec, "p1", "wrex5") is None
+        save_calibration(rec, "p1", smaller, "rehab3d", joints)
+        save_calibration(rec, "p1", small, "exo5", ["a", "b", "c"])
+        lay = latest_layout_workspace(rec, "p1", "rehab3d")
+        assert lay.size == pytest.approx(0.9 * smaller.box.size)
+        lay_exo = latest_layout_workspace(rec, "p1", "exo5")
+        exo = default_workspace(load_robot("exo5"))
+        assert exo.contains(lay_exo.lower, 1e-9) and exo.contains(lay_exo.upper, 1e-9)
+        with pytest.raises(ValueError, match="joint names"):
+            save_calibration(rec, "p1", small, "rehab3d", ["theta1"])
