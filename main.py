@@ -7,6 +7,11 @@ bounded headless session with a virtual patient instead, prints its summary and 
 Headless contract (README): `python main.py --headless --game G --robot R --patient P
 --assist A --duration S --seed N --json OUT.json` plays G in lockstep and writes JSON.
 `--haptic-demo` opens the device-layer demo window of the device-core issue.
+
+Records subcommands, each with `--db PATH` (default: the user's data directory):
+`report --patient ID --out FILE.pdf|.png`, `export --out FILE.csv [--deidentify]`,
+`calibrate --patient PRESET` (a headless workspace calibration). The window opens the
+same database (`--db`); the therapist menu in it is behind the PIN.
 """
 
 from __future__ import annotations
@@ -219,10 +224,89 @@ def report_main(argv: list[str]) -> int:
     return 0
 
 
+def calibrate_main(argv: list[str]) -> int:
+    """`python main.py calibrate --patient PRESET [--robot R] [--seed N] [--db PATH]
+    [--record-as ID]`: the workspace calibration (ArmeoSpring protocol) run headless with
+    a virtual patient; stored under the patient, printed as volume, box and joint ROM."""
+    p = argparse.ArgumentParser(prog="main.py calibrate",
+                                description="Calibrate a virtual patient's workspace")
+    p.add_argument("--patient", required=True, type=_choice("patient", PATIENTS),
+                   help=f"virtual patient preset: {', '.join(PATIENTS)}")
+    p.add_argument("--robot", type=_choice("robot", ROBOTS), default="rehab3d",
+                   help=f"simulated robot: {', '.join(ROBOTS)} (default rehab3d)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the run's RNG")
+    p.add_argument("--db", help="the records database (default: the user's data directory)")
+    p.add_argument("--record-as", metavar="ID",
+                   help="the patient id to store under (default virtual-<preset>)")
+    args = p.parse_args(argv)
+    from pathlib import Path
+
+    from therapy.records import default_db_path
+
+    db = Path(args.db) if args.db else default_db_path()
+    if args.db and not db.parent.is_dir():
+        p.error(f"--db {db}: directory {db.parent} does not exist")
+    import numpy as np
+
+    from device.robots import load_robot
+    from therapy.calibration import run_headless_calibration, save_calibration
+    from therapy.records import Records, RecordsError
+
+    pid = args.record_as or f"virtual-{args.patient}"
+    try:
+        result = run_headless_calibration(args.robot, args.patient, args.seed)
+        joints = load_robot(args.robot).joint_names
+        with Records(db) as records:
+            records.ensure_patient(pid)
+            sid, cid = save_calibration(records, pid, result, args.robot, joints)
+    except (ValueError, RecordsError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    size_cm = 100.0 * result.box.size
+    print(f"Workspace calibration on {args.robot}, patient {args.patient}, seed {args.seed}"
+          + ("" if result.complete else " (incomplete: some extremes not held)"))
+    print(f"  volume {1000.0 * result.volume_m3:.3f} L (convex hull of "
+          f"{len(result.points)} samples)")
+    print(f"  box {size_cm[0]:.1f} x {size_cm[1]:.1f} x {size_cm[2]:.1f} cm "
+          "(lateral x forward x up)")
+    if result.joint_rom is not None:
+        for name, (lo, hi) in zip(joints, np.degrees(result.joint_rom), strict=True):
+            print(f"  ROM {name}: {lo:.1f} .. {hi:.1f} deg ({hi - lo:.1f} deg)")
+    print(f"  stored as calibration {cid} (session {sid}) of {pid} in {db}")
+    return 0
+
+
+def export_main(argv: list[str]) -> int:
+    """`python main.py export --out FILE.csv [--deidentify] [--db PATH] [--patient ID]`."""
+    p = argparse.ArgumentParser(prog="main.py export",
+                                description="Export the recorded trials as CSV")
+    p.add_argument("--out", required=True, help="the export file: .csv")
+    p.add_argument("--deidentify", action="store_true",
+                   help="no names, notes, free text or dates; random pseudonyms")
+    p.add_argument("--db", help="the records database (default: the user's data directory)")
+    p.add_argument("--patient", help="export only this patient's trials (default: all)")
+    args = p.parse_args(argv)
+    from therapy.export import export_trials
+    from therapy.records import default_db_path
+
+    try:
+        n = export_trials(args.db or default_db_path(), args.out, args.deidentify,
+                          args.patient)
+    except ValueError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    print(f"wrote {n} trials to {args.out}")
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     if argv and argv[0] == "report":
         return report_main(argv[1:])
+    if argv and argv[0] == "calibrate":
+        return calibrate_main(argv[1:])
+    if argv and argv[0] == "export":
+        return export_main(argv[1:])
     parser = build_parser()
     args = parser.parse_args(argv)
     if args.json:
@@ -240,7 +324,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.record_as is not None and not args.db:
         parser.error("--record-as needs --db PATH")
     if args.mode == "passive":
-        return run_passive(args)  # headless: passive mode has no window yet
+        return run_passive(args)  # headless; in the window it is a plan's "passive" task
     if args.patient is None:
         args.patient = "moderate"
     elif args.patient not in PATIENTS:
@@ -257,8 +341,13 @@ def main(argv: list[str] | None = None) -> int:
         HapticWindow(seed=args.seed).run()
         return 0
     from game.app import App
+    from therapy.records import RecordsError
 
-    App(robot=args.robot, seed=args.seed).run()
+    try:
+        App(robot=args.robot, seed=args.seed, db_path=args.db).run()
+    except RecordsError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
     return 0
 
 

@@ -1,22 +1,39 @@
 """The therapy-games window: pygame-ce display, pygame_gui, the scene manager and the
 device driver.
 
-`App` opens a resizable 1280×720 window, loads the assets (explicitly), and runs the
-scenes of `game.scenes` at the display's pace while each scene steps its own logic at the
-fixed 60 Hz frame. The device is the simulated robot in its own real-time servo process
-(`device.realtime.RealtimeDriver`), opened when a task starts and closed when it ends;
-tests inject a lockstep driver factory and render off-screen (`surface=`).
+`App` opens a resizable 1280×720 window, loads the assets (explicitly), opens the records
+database (`therapy.records`; the user's data directory unless `db_path` is given) and
+runs the scenes of `game.scenes` (the patient's side) and `game.menu` (the therapist's,
+behind the PIN) at the display's pace while each scene steps its own logic at the fixed
+60 Hz frame. It holds the session-wide state the scenes share: the records, the PIN gate
+(failure count and lockout, in memory), whether the therapist menu is unlocked, and the
+patient the therapist handed the patient's side to. The device is the simulated robot in
+its own real-time servo process (`device.realtime.RealtimeDriver`), opened when a task
+starts and closed when it ends; tests inject a lockstep driver factory
+`factory(robot, seed, safety)` and render off-screen (`surface=`).
 """
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 import pygame
 import pygame_gui
 
 from game.assets import ASSETS_DIR, Assets
+from game.menu import (
+    CalibrationScene,
+    PatientEditScene,
+    PinScene,
+    PlanScene,
+    ReportScene,
+    SettingsScene,
+    TherapistScene,
+)
+from game.passive_scene import PassiveScene
 from game.scenes import (
     GameScene,
     PatientScene,
@@ -24,22 +41,29 @@ from game.scenes import (
     ResultsScene,
     SceneManager,
     TitleScene,
+    TodayScene,
 )
 
 SIZE = (1280, 720)
 MIN_SIZE = (800, 600)
 
 
-def realtime_driver(robot: str, seed: int) -> Any:
+def realtime_driver(robot: str, seed: int, safety: Any = None) -> Any:
     from device.realtime import RealtimeDriver, ServoSpec
+    from device.safety import SafetyConfig
 
-    return RealtimeDriver(ServoSpec(robot=robot, seed=seed)).open()
+    return RealtimeDriver(ServoSpec(robot=robot, seed=seed,
+                                    safety=safety or SafetyConfig())).open()
 
 
 class App:
     def __init__(self, robot: str = "rehab3d", seed: int = 0,
-                 driver_factory: Callable[[str, int], Any] = realtime_driver,
-                 surface: pygame.Surface | None = None, sound: bool = True) -> None:
+                 driver_factory: Callable[..., Any] = realtime_driver,
+                 surface: pygame.Surface | None = None, sound: bool = True,
+                 db_path: str | Path | None = None,
+                 pin_clock: Callable[[], float] = time.monotonic) -> None:
+        from therapy.records import default_db_path
+
         self.robot = robot
         self.seed = seed
         self.driver_factory = driver_factory
@@ -48,12 +72,41 @@ class App:
         self.running = False
         self.surface: pygame.Surface | None = surface
         self.size = SIZE if surface is None else surface.get_size()
+        self.db_path = Path(db_path) if db_path is not None else default_db_path()
+        self.records: Any = None
+        self.pin_clock = pin_clock
+        self.gate: Any = None
+        self.unlocked = False
+        self.active_patient: str | None = None
 
-    def open_driver(self) -> Any:
-        return self.driver_factory(self.robot, self.seed)
+    def open_driver(self, robot: str | None = None, safety: Any = None) -> Any:
+        """The device for `robot` (default the app's) with `safety` limits (default the
+        device's own)."""
+        return self.driver_factory(robot or self.robot, self.seed, safety)
+
+    def pin_gate(self) -> Any:
+        """The therapist PIN gate (one per app run: its lockout outlives a wrong entry)."""
+        from therapy.auth import PinGate
+
+        if self.gate is None:
+            self.gate = PinGate(self.records.get_credential(), self.pin_clock)
+        return self.gate
+
+    def patient_name(self, patient_id: str | None) -> str:
+        """The display name of the patient (the id when it has none)."""
+        if patient_id is None:
+            return ""
+        p = self.records.get_patient(patient_id)
+        return p["display_name"] or p["id"]
 
     def start(self) -> None:
-        """Initialise pygame, the window (unless rendering off-screen), UI and assets."""
+        """Open the records (a corrupt, foreign or newer database raises `RecordsError`
+        before any window opens, and is left untouched), then initialise pygame, the
+        window (unless rendering off-screen), UI and assets."""
+        if self.records is None:
+            from therapy.records import Records
+
+            self.records = Records(self.db_path)
         pygame.init()
         if self._offscreen is None:
             self.surface = pygame.display.set_mode(SIZE, pygame.RESIZABLE)
@@ -65,8 +118,12 @@ class App:
         self.size = self.surface.get_size()
         self.ui = pygame_gui.UIManager(self.size, str(ASSETS_DIR / "theme.json"))
         self.assets = Assets.load(sound=self._sound)
-        self.scenes = SceneManager([TitleScene(self), PatientScene(self), GameScene(self),
-                                    PlayScene(self), ResultsScene(self)], "title")
+        self.scenes = SceneManager(
+            [TitleScene(self), TodayScene(self), PatientScene(self), GameScene(self),
+             PlayScene(self), PassiveScene(self), ResultsScene(self), PinScene(self),
+             TherapistScene(self), PatientEditScene(self), SettingsScene(self),
+             PlanScene(self), CalibrationScene(self), ReportScene(self)],
+            "title", unlocked=lambda: self.unlocked)
         self.running = True
 
     def resize(self, size: tuple[int, int]) -> None:
@@ -111,6 +168,17 @@ class App:
                 if max_seconds is not None and t >= max_seconds:
                     self.running = False
         finally:
-            if isinstance(self.scenes.current, PlayScene):
-                self.scenes.current.exit()  # closes the driver: the robot brakes
-            pygame.quit()
+            self.close()
+
+    def close(self) -> None:
+        """Close the current scene's device (the robot brakes), the records and pygame."""
+        if getattr(self, "scenes", None) is not None and hasattr(self.scenes.current,
+                                                                  "driver"):
+            try:
+                self.scenes.current.exit()
+            finally:
+                self.scenes = None
+        if self.records is not None:
+            self.records.close()
+            self.records = None
+        pygame.quit()

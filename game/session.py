@@ -26,8 +26,15 @@ from device.state import HandState
 from game.tasks import TASKS, make_task
 from game.tasks.base import FRAME_S, Task, TaskEvent
 from therapy.aan import AANParams, AssistAsNeeded
-from therapy.strategies import ASSIST_SPEED_M_S, build_task_field, check_mode
+from therapy.strategies import (
+    ASSIST_SPEED_M_S,
+    DEFAULT_GAINS,
+    Gains,
+    build_task_field,
+    check_mode,
+)
 from therapy.virtual_patient import VirtualPatient
+from therapy.workspace import Workspace
 
 
 class Driver(Protocol):
@@ -48,6 +55,7 @@ class TaskSession:
     patient: VirtualPatient | None = None
     arm_support: float = 1.0
     resist_kind: str = "viscous"
+    gains: Gains = DEFAULT_GAINS
     device_events: list[dict[str, Any]] = field(default_factory=list)
 
     def __post_init__(self) -> None:
@@ -89,7 +97,8 @@ class TaskSession:
             if self.mode != "aan":
                 drv.set_field(build_task_field(self.mode, req, self.max_stiffness_n_per_m,
                                                self.arm_support, self.hand.position,
-                                               self.hand.t, self.resist_kind))
+                                               self.hand.t, self.resist_kind,
+                                               self.gains))
         if self.mode == "aan":  # rebuilt every frame: the learned force follows the hand
             drv.set_field(self._aan_field(req))
         if human is None and self.patient is not None:
@@ -177,13 +186,22 @@ def run_headless_session(game: str, robot: str = "rehab3d", patient: str = "mode
                          assist: str = "off", duration_s: float = 60.0, seed: int = 0,
                          level: int = 1, json_path: str | Path | None = None,
                          arm_support: float = 1.0, resist_kind: str = "viscous",
-                         db_path: str | Path | None = None, record_as: str | None = None
-                         ) -> dict[str, Any]:
+                         db_path: str | Path | None = None, record_as: str | None = None,
+                         *, workspace: Workspace | None = None) -> dict[str, Any]:
     """Play `game` with a virtual patient on the simulated `robot` in lockstep and return
     (and optionally write) the result (keys: see the README's headless contract). With
     `db_path` the session is recorded (`therapy.records`) under the patient `record_as`
     (default `virtual-<preset>`, created if missing): each trial with its hand path in
-    its own transaction as it ends, the events when the session ends."""
+    its own transaction as it ends, the events when the session ends.
+
+    The task lays out in `workspace` when given ("layout": "custom"); else, with
+    `db_path`, in the layout box of that patient's latest calibration on this robot
+    (`therapy.calibration.latest_layout_workspace`, "layout": "calibrated"); else in the
+    robot's nominal box ("layout": "default"). The result and the session params record
+    which (`layout`, `layout_box` {lower, upper} [m], and `calibration_id` when
+    calibrated). The virtual patient's own arm (its reach around its rest point) stays
+    defined on the robot's nominal box whatever the layout: the layout moves the task's
+    objects, not the patient's reach."""
     from device.robots import load_robot
     from device.servo import LockstepDriver
     from device.sim import SimBackend
@@ -197,25 +215,43 @@ def run_headless_session(game: str, robot: str = "rehab3d", patient: str = "mode
     if not (math.isfinite(duration_s) and duration_s > 0):
         raise ValueError(f"duration must be a positive number of seconds, got {duration_s}")
     out_path = check_json_path(json_path) if json_path is not None else None
+    if workspace is not None and not isinstance(workspace, Workspace):
+        raise ValueError(f"workspace must be a therapy.workspace.Workspace, got "
+                         f"{type(workspace).__name__}")
     rob = load_robot(robot)
+    nominal = default_workspace(rob)
+    ws, layout, calibration_id = nominal, "default", None
+    if workspace is not None:
+        ws, layout = workspace, "custom"
     records = sid = None
     if db_path is not None:
+        from therapy.calibration import latest_calibration, layout_box
         from therapy.records import Records
 
         records = Records(db_path)
         pid = record_as or f"virtual-{patient}"
         records.ensure_patient(pid)
+        if workspace is None:
+            cal = latest_calibration(records, pid, robot)
+            if cal is not None:
+                ws = layout_box(cal["box"][0], cal["box"][1], bounds=nominal)
+                layout, calibration_id = "calibrated", int(cal["id"])
+    layout_info: dict[str, Any] = {"layout": layout, "layout_box": {
+        "lower": [round(float(x), 6) for x in ws.lower],
+        "upper": [round(float(x), 6) for x in ws.upper]}}
+    if calibration_id is not None:
+        layout_info["calibration_id"] = calibration_id
+    if records is not None:
         sid = records.start_session(pid, robot, "game", {
             "game": game, "patient": patient, "assist": assist, "level": level,
             "seed": seed, "duration_s": float(duration_s), "arm_support": arm_support,
-            "resist_kind": resist_kind})
+            "resist_kind": resist_kind, **layout_info})
     t_wall = time.perf_counter()
     rng = np.random.default_rng(seed)
-    ws = default_workspace(rob)
     task = fit_task_to_robot(make_task(game, ws, level=level, duration_s=duration_s,
                                        rng=rng), rob.joint_names)
     backend = SimBackend(rob, seed=seed)
-    vp = VirtualPatient(params, ws, rng, grip_full_scale_n=backend.grip_full_scale_n)
+    vp = VirtualPatient(params, nominal, rng, grip_full_scale_n=backend.grip_full_scale_n)
     with LockstepDriver(backend) as drv:
         session = TaskSession(task, drv, rob.max_stiffness_n_per_m, assist, vp,
                               arm_support=arm_support, resist_kind=resist_kind)
@@ -239,6 +275,7 @@ def run_headless_session(game: str, robot: str = "rehab3d", patient: str = "mode
         "events": session.events(),
         "trials": [t.to_dict() for t in task.trials],
         "device_status": session.hand.status,
+        **layout_info,
     }
     if session.aan is not None:
         result["aan_gain_n"] = round(session.aan.gain(), 4)

@@ -159,3 +159,100 @@ def test_report_command_builds_a_pdf_and_refuses_bad_input(tmp_path, capsys):
         main.main(["report", "--patient", "p-3", "--out", str(out),
                    "--db", str(tmp_path / "none.sqlite3")])
     assert "no records database" in capsys.readouterr().err
+
+
+def test_export_command_writes_identified_and_deidentified_csv(tmp_path, capsys):
+    import csv
+
+    db = tmp_path / "records.sqlite3"
+    assert main.main(["--headless", "--duration", "6", "--db", str(db),
+                      "--record-as", "p-5", "--json", str(tmp_path / "run.json")]) == 0
+    n = len(json.loads((tmp_path / "run.json").read_text())["trials"])
+    assert n > 0
+    capsys.readouterr()
+    out = tmp_path / "all.csv"
+    assert main.main(["export", "--out", str(out), "--db", str(db)]) == 0
+    assert capsys.readouterr().out.strip() == f"wrote {n} trials to {out}"
+    with open(out, newline="") as f:
+        rows = list(csv.DictReader(f))
+    assert len(rows) == n and {r["patient_id"] for r in rows} == {"p-5"}
+    assert {r["game"] for r in rows} == {"shelves"}
+    deid = tmp_path / "deid.csv"
+    assert main.main(["export", "--out", str(deid), "--db", str(db), "--deidentify",
+                      "--patient", "p-5"]) == 0
+    assert capsys.readouterr().out.strip() == f"wrote {n} trials to {deid}"
+    text = deid.read_text()
+    assert "p-5" not in text and "pseudonym" in text.splitlines()[0]
+
+
+def test_export_command_refuses_bad_input_with_exit_code_2(tmp_path, capsys, monkeypatch):
+    from therapy.records import Records
+
+    db = tmp_path / "records.sqlite3"
+    with Records(db) as r:
+        r.add_patient("p-1")
+    out = tmp_path / "x.csv"
+    for argv, message in (
+            (["--out", str(out), "--db", str(db), "--patient", "p-2"],
+             "unknown patient id 'p-2'; known patient ids: 'p-1'"),
+            (["--out", str(tmp_path / "x.xlsx"), "--db", str(db)], "must end in .csv"),
+            (["--out", str(tmp_path / "no" / "x.csv"), "--db", str(db)], "does not exist"),
+            (["--out", str(out), "--db", str(tmp_path / "none.sqlite3")],
+             "no records database")):
+        assert main.main(["export", *argv]) == 2
+        err = capsys.readouterr().err
+        assert err.startswith("error: ") and message in err
+    assert not out.exists() and not (tmp_path / "none.sqlite3").exists()
+    # without --db: the user's data directory, never created by an export
+    monkeypatch.setattr("sys.platform", "linux")
+    monkeypatch.setenv("XDG_DATA_HOME", str(tmp_path / "xdg"))
+    assert main.main(["export", "--out", str(out)]) == 2
+    assert str(tmp_path / "xdg" / "rehab-games" / "records.sqlite3") in capsys.readouterr().err
+    assert not (tmp_path / "xdg").exists()
+    with pytest.raises(SystemExit):
+        main.main(["export"])
+    assert "--out" in capsys.readouterr().err
+
+
+def test_calibrate_command_stores_the_calibration_and_prints_the_workspace(tmp_path, capsys):
+    from therapy.records import Records
+
+    db = tmp_path / "records.sqlite3"
+    assert main.main(["calibrate", "--patient", "severe", "--robot", "wrex5", "--seed", "1",
+                      "--db", str(db)]) == 0
+    out = capsys.readouterr().out
+    assert "Workspace calibration on wrex5, patient severe, seed 1" in out
+    assert " L (convex hull" in out and " cm (lateral x forward x up)" in out
+    for joint in ("shoulder_horizontal", "elbow_flexion", "forearm_rotation"):
+        assert f"ROM {joint}: " in out and " deg (" in out
+    with Records(db) as rec:
+        cal = rec.calibrations_for("virtual-severe")[-1]
+        sess = rec.get_session(cal["session_id"])
+        assert sess["robot"] == "wrex5" and sess["mode"] == "calibration"
+        assert set(cal["rom"]) == {"shoulder_horizontal", "shoulder_flexion",
+                                   "humeral_rotation", "elbow_flexion", "forearm_rotation"}
+        assert f"{1000 * cal['volume_m3']:.3f} L" in out
+        size = 100 * (cal["box"][1] - cal["box"][0])
+        assert f"box {size[0]:.1f} x {size[1]:.1f} x {size[2]:.1f} cm" in out
+        assert f"stored as calibration {cal['id']} (session {sess['id']})" in out
+    # --record-as: a new patient id, created; a later headless session uses the layout
+    assert main.main(["calibrate", "--patient", "healthy", "--db", str(db),
+                      "--record-as", "P-7"]) == 0
+    capsys.readouterr()
+    json_out = tmp_path / "s.json"
+    assert main.main(["--headless", "--game", "shelves", "--patient", "healthy",
+                      "--duration", "2", "--db", str(db), "--record-as", "P-7",
+                      "--json", str(json_out)]) == 0
+    assert json.loads(json_out.read_text())["layout"] == "calibrated"
+
+
+def test_calibrate_command_refuses_bad_arguments(tmp_path, capsys):
+    for argv, message in ((["--patient", "weak"], "unknown patient 'weak'"),
+                          (["--patient", "severe", "--robot", "arm9"], "unknown robot"),
+                          ([], "--patient"),
+                          (["--patient", "severe", "--db", str(tmp_path / "no" / "r.db")],
+                           "does not exist")):
+        with pytest.raises(SystemExit):
+            main.main(["calibrate", *argv])
+        assert message in capsys.readouterr().err
+    assert not (tmp_path / "no").exists()

@@ -11,9 +11,10 @@ database or the screen.
 
 Strategies are the therapist's names: `none` is the games' `off`; `passive` runs the
 passive motion mode of seed 000 (`therapy.passive`) instead of the game, the robot moving
-the arm and holding when the patient's force passes the force limit. The force limit is
-also the session's protective-stop threshold (`device.safety.SafetyConfig.force_limit_n`);
-it can only be set at or below the device's 120 N, never above.
+the arm and holding when the patient's force passes `passive_hold_n` (seed 000: 60 N).
+The force limit is the session's protective-stop threshold
+(`device.safety.SafetyConfig.force_limit_n`); it can only be set at or below the device's
+120 N, never above, and the passive hold must lie below it.
 """
 
 from __future__ import annotations
@@ -62,6 +63,7 @@ NUMBER_RANGES: dict[str, NumberRange] = {
     "resist_elastic_n_per_m": NumberRange(0, 150, "N/m"),
     "resist_weight_kg": NumberRange(0, 2, "kg"),
     "channel_n_per_m": NumberRange(50, 600, "N/m"),
+    "passive_hold_n": NumberRange(20, 110, "N"),
 }
 CHOICES: dict[str, tuple[str, ...]] = {
     "strategy": STRATEGIES,
@@ -76,6 +78,7 @@ LABELS: dict[str, str] = {
     "assist_max_force_n": "assist force cap", "resist_damping_ns_per_m": "resist damping",
     "resist_elastic_n_per_m": "resist elastic stiffness",
     "resist_weight_kg": "resist weight", "channel_n_per_m": "channel stiffness",
+    "passive_hold_n": "passive hold force",
 }
 #: A session plan holds 1..MAX_PLAN_ITEMS tasks of at most MAX_PLAN_TOTAL_S together.
 MAX_PLAN_ITEMS = 12
@@ -139,6 +142,7 @@ class TaskSettings:
     resist_elastic_n_per_m: float = Gains.resist_elastic_n_per_m
     resist_weight_kg: float = Gains.resist_weight_kg
     channel_n_per_m: float = Gains.channel_n_per_m
+    passive_hold_n: float = 60.0
 
     def __post_init__(self) -> None:
         if self.task not in TASK_NAMES:
@@ -146,6 +150,10 @@ class TaskSettings:
         for f in fields(self):
             if f.name != "task":
                 object.__setattr__(self, f.name, parse_value(f.name, getattr(self, f.name)))
+        if self.strategy == "passive" and self.passive_hold_n >= self.force_limit_n:
+            raise SettingError(f"passive hold force ({self.passive_hold_n:g} N) must be below "
+                               f"the force limit ({self.force_limit_n:g} N), where the robot "
+                               f"makes a protective stop")
 
     @property
     def game_mode(self) -> str | None:

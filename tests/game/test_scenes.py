@@ -7,50 +7,31 @@ from __future__ import annotations
 
 import numpy as np
 import pygame
-import pygame_gui
 import pytest
 
-from device.robots import load_robot
-from device.servo import LockstepDriver
-from device.sim import SimBackend
 from game.app import App
 from game.render import common
-from game.scenes import PlayScene
 from game.tasks import TASKS
-
-opened: list[LockstepDriver] = []
-
-
-def lockstep(robot: str, seed: int) -> LockstepDriver:
-    d = LockstepDriver(SimBackend(load_robot(robot), seed=seed)).open()
-    opened.append(d)
-    return d
+from tests.game.ui import key, make_app, opened, press, unlock
 
 
 @pytest.fixture()
-def app():
-    pygame.init()
-    a = App(driver_factory=lockstep, surface=pygame.Surface((1280, 720)), sound=False)
-    a.start()
+def app(tmp_path):
+    a = make_app(tmp_path)
     yield a
-    if isinstance(a.scenes.current, PlayScene):
-        a.scenes.current.exit()
-    pygame.quit()
+    a.close()
 
 
-def press(app: App, key: str) -> None:
-    button = app.scenes.current.buttons[key]
-    app.process(pygame.event.Event(pygame_gui.UI_BUTTON_PRESSED, {"ui_element": button}))
-
-
-def key(app: App, k: int) -> None:
-    app.process(pygame.event.Event(pygame.KEYDOWN, {"key": k, "mod": 0, "unicode": ""}))
+def free_play(app: App) -> None:
+    """Title → therapist menu (PIN) → free play's "who plays" scene."""
+    unlock(app)
+    press(app, "free")
+    assert app.scenes.current.name == "patient"
 
 
 def test_flow_hands_the_choices_over(app: App) -> None:
     assert app.scenes.current.name == "title"
-    press(app, "start")
-    assert app.scenes.current.name == "patient"
+    free_play(app)
     press(app, "healthy")
     press(app, "game:shelves")
     press(app, "level:3")
@@ -78,10 +59,13 @@ def test_every_scene_renders_off_screen_at_any_size(app: App, size) -> None:
     app.resize(size)
     assert app.surface.get_size() == size
     shots = {}
-    for step in ("title", "patient", "game"):
+    app.frame(1 / 60)
+    shots["title"] = pygame.surfarray.array3d(app.surface).std()
+    free_play(app)
+    for step in ("patient", "game"):
         app.frame(1 / 60)
         shots[step] = pygame.surfarray.array3d(app.surface).std()
-        press(app, {"title": "start", "patient": "mouse", "game": "play"}[step])
+        press(app, {"patient": "mouse", "game": "play"}[step])
     for name in TASKS:
         if app.scenes.current.name != "play":
             press(app, "game")
@@ -98,7 +82,7 @@ def test_every_scene_renders_off_screen_at_any_size(app: App, size) -> None:
 
 
 def test_mouse_is_the_hand_intent(app: App, monkeypatch) -> None:
-    press(app, "start")
+    free_play(app)
     press(app, "mouse")
     press(app, "play")
     play = app.scenes.current
@@ -117,7 +101,7 @@ def test_mouse_is_the_hand_intent(app: App, monkeypatch) -> None:
 
 
 def test_stop_key_stops_and_resume_releases(app: App) -> None:
-    press(app, "start")
+    free_play(app)
     press(app, "moderate")
     press(app, "play")
     play = app.scenes.current
@@ -135,17 +119,18 @@ def test_stop_key_stops_and_resume_releases(app: App) -> None:
 
 
 @pytest.mark.timeout(60)
-def test_play_runs_on_the_real_time_servo_process():
+def test_play_runs_on_the_real_time_servo_process(tmp_path):
     """The window's default: the device in its own real-time servo process. Two seconds
     of play at 60 Hz: the servo's clock advances with the wall clock, the virtual patient
     moves the handle, and ending the task stops the process (the robot brakes)."""
     import time
 
     pygame.init()
-    app = App(surface=pygame.Surface((1280, 720)), sound=False)  # the real-time driver
+    app = App(surface=pygame.Surface((1280, 720)), sound=False,  # the real-time driver
+              db_path=tmp_path / "r.sqlite3")
     app.start()
     try:
-        press(app, "start")
+        free_play(app)
         press(app, "healthy")
         press(app, "play")
         play = app.scenes.current
@@ -165,6 +150,4 @@ def test_play_runs_on_the_real_time_servo_process():
         worker.join(timeout=5.0)
         assert not worker.is_alive()
     finally:
-        if isinstance(app.scenes.current, PlayScene):
-            app.scenes.current.exit()
-        pygame.quit()
+        app.close()

@@ -96,3 +96,12 @@ def test_plans() -> None:
         check_plan([{"task": "eggs"}])
     with pytest.raises(SettingError, match="list of tasks"):
         check_plan("shelves")
+
+
+def test_passive_hold_lies_below_the_protective_stop() -> None:
+    s = TaskSettings("shelves", strategy="passive")
+    assert s.passive_hold_n == 60.0 and s.force_limit_n == 120.0  # seed 000's 60 N
+    with pytest.raises(SettingError, match=r"passive hold force \(60 N\) must be below the "
+                                           r"force limit \(50 N\)"):
+        s.with_value("force_limit_n", 50)
+    assert TaskSettings("shelves", force_limit_n=50).passive_hold_n == 60.0  # games: unused

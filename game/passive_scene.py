@@ -1,0 +1,379 @@
+"""The passive motion mode in the window: the robot moves the arm along a path (seed 000,
+`therapy.passive`), holds on a spasm, waits and resumes slower, while the therapist
+watches the path, the set point, the hand, the phase and the measured force.
+
+`PassiveScene` is entered with a payload holding a `therapy.passive.PassiveParams` under
+``"passive_params"`` (or a dict of its fields there), and/or its fields (``path``,
+``plane``, ``size_m``, ``period_s``, ``force_limit_n``, ``wait_s``, ``slow_factor``,
+``centre_m``) directly, which take precedence (`passive_params`); optionally
+``"patient"``, a virtual-patient SPEC (``"healthy"``,
+``"moderate;spasm:at=12.3,for=8.3,force=70"``, as `therapy.impairments.
+parse_patient_spec` reads it; ``"mouse"`` or none: no virtual patient, nobody's hand on
+the handle). A request `therapy.passive.make_plan` refuses (or a malformed SPEC) opens no
+device: the scene shows the reason and End leads on with it.
+
+The device: the passive controller needs control of every servo tick (the reference is
+refreshed every 16 ticks, the force limit is checked on every tick's reading, and the
+stop comes within one tick of the crossing), which the real-time servo process does not
+offer. So this scene builds its own in-process lockstep device,
+``LockstepDriver(SimBackend(load_robot(app.robot), seed=app.seed))``, instead of
+``app.open_driver()``, and steps a `therapy.passive.PassiveRun` on it 16 or 17 ticks per
+60 Hz frame (60 frames = 1000 ticks, as `game.session.TaskSession`): with the same
+parameters, patient and seed the run is tick for tick the headless
+`run_headless_passive`'s. `exit()` closes the device (the robot brakes).
+
+Keys: Space (or E, or the STOP button) is the e-stop (`driver.estop()`; passive mode does
+not resume by itself); Esc (or End) ends the exercise and goes to ``"results"`` with
+``{"result": {"score": 0, "trials": [], "passive": PassiveResult.to_dict()}, "title":
+"Passive motion", "events": [device stops], ...}``. Drawing only reads state.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections import deque
+from typing import Any
+
+import numpy as np
+import pygame
+
+from game.mapping import ScreenView
+from game.render import common
+from game.scenes import MAX_CATCH_UP_FRAMES, Scene, Transition
+from game.tasks.base import FRAME_S
+from therapy.passive import PassiveParams, PassiveRun
+
+TITLE = "Passive motion"
+#: hand positions kept for the exercise's trail (one per frame: 3 min at 60 Hz)
+TRAIL_FRAMES = 60 * 180
+#: empty space around the path in the plane view [m]
+VIEW_MARGIN_M = 0.06
+SIDE_W = 330
+STATE_COLOURS = {"moving": common.ACCENT, "holding": common.WARN, "waiting": common.WARN,
+                 "finished": common.GOOD, "stopped": common.BAD}
+STATE_TEXT = {"moving": "Moving along the path", "holding": "Holding: force over the limit",
+              "waiting": "Waiting before resuming", "finished": "Path completed",
+              "stopped": "Stopped"}
+#: run events → sounds (the hold on a spasm is deliberately silent: calm, no alarm)
+EVENT_SOUNDS = {"complete": "success", "device_stop": "stop"}
+_FIELDS = tuple(f.name for f in dataclasses.fields(PassiveParams))
+
+
+def passive_params(payload: dict[str, Any]) -> PassiveParams:
+    """The exercise of a payload: ``payload["passive_params"]`` (a `PassiveParams` or a
+    dict of its fields; default `PassiveParams()`) with any `PassiveParams` fields found
+    in the payload itself taking precedence. A wrong type or an unknown key in the dict is
+    a `ValueError`; the values themselves are checked by `make_plan`."""
+    given = payload.get("passive_params")
+    if given is None:
+        base, extra = PassiveParams(), {}
+    elif isinstance(given, PassiveParams):
+        base, extra = given, {}
+    elif isinstance(given, dict):
+        unknown = sorted(set(given) - set(_FIELDS))
+        if unknown:
+            raise ValueError(f"unknown passive parameters {unknown}; valid: "
+                             f"{', '.join(_FIELDS)}")
+        base, extra = PassiveParams(), given
+    else:
+        raise ValueError(f"passive_params must be a PassiveParams or a dict, got "
+                         f"{type(given).__name__}")
+    src = {**extra, **{k: payload[k] for k in _FIELDS if k in payload}}
+    kw: dict[str, Any] = {}
+    for name, v in src.items():
+        try:
+            if name in ("path", "plane"):
+                kw[name] = str(v)
+            elif name == "centre_m":
+                kw[name] = None if v is None else tuple(float(c) for c in v)
+                if kw[name] is not None and len(kw[name]) != 3:
+                    raise ValueError("three coordinates needed")
+            else:
+                kw[name] = float(v)
+        except (TypeError, ValueError) as e:
+            raise ValueError(f"bad passive parameter {name}={v!r}: {e}") from e
+    return dataclasses.replace(base, **kw)
+
+
+class PassiveScene(Scene):
+    """One passive exercise on its own lockstep device (see the module docstring)."""
+
+    name = "passive"
+
+    def enter(self, payload: dict[str, Any]) -> None:
+        from device.robots import load_robot
+        from device.safety import SafetyConfig
+        from device.servo import LockstepDriver
+        from device.sim import SimBackend
+        from therapy.impairments import parse_patient_spec
+        from therapy.passive import make_plan, passive_patient
+
+        self.payload = dict(payload)
+        self.error: str | None = None
+        self.driver: Any = None
+        self.run: PassiveRun | None = None
+        self._summary: dict[str, Any] | None = None
+        self._closed = False
+        self._frame = 0
+        self.acc = 0.0
+        self._n_events = 0
+        #: the hand, once per frame: on the move to the path's start, and in the exercise
+        self.approach_trail: list[np.ndarray] = []
+        self.trail: deque[np.ndarray] = deque(maxlen=TRAIL_FRAMES)
+        app = self.app
+        self.params = PassiveParams()
+        who = payload.get("patient")
+        self.patient_spec: str | None = None
+        try:
+            self.params = passive_params(payload)
+            spec = None if who in (None, "", "mouse") else parse_patient_spec(str(who))
+            self.robot_name = str(payload.get("robot", app.robot))
+            robot = load_robot(self.robot_name)
+            make_plan(self.params, robot, SafetyConfig())  # refused before a device exists
+        except ValueError as e:
+            self.error = str(e)
+        else:
+            self.patient_spec = None if spec is None else str(spec)
+            backend = SimBackend(robot, seed=app.seed)
+            vp = (None if spec is None else
+                  passive_patient(spec, robot, app.seed, backend.grip_full_scale_n))
+            self.driver = LockstepDriver(backend).open()
+            self.run = PassiveRun(self.params, self.driver, vp)
+            self.approach_trail.append(np.array(self.run.hand.position))
+        self.device = None if self.run is None else self.run.hand
+        self._path = None if self.run is None else self.run.path_points()
+        self.session_id: int | None = None
+        self.pid: str | None = payload.get("patient_id")
+        if self.pid is not None and self.run is not None:  # the patient's side: recorded
+            self.session_id = app.records.start_session(
+                self.pid, self.robot_name, "passive",
+                {**dataclasses.asdict(self.params), "seed": app.seed,
+                 "game": payload.get("game")})
+        self.layout(app.size)
+
+    def layout(self, size: tuple[int, int]) -> None:
+        super().layout(size)
+        w, h = size
+        self.button("estop", "STOP [Space]", pygame.Rect(w - 250, h - 70, 230, 56))
+        self.button("end", "End [Esc]", pygame.Rect(w - 490, h - 70, 230, 56))
+
+    # ------------------------------------------------------------------------ logic
+    def _ticks(self) -> int:
+        """Servo ticks in this frame: 16 or 17 so that 60 frames make exactly 1000 ticks."""
+        k = self._frame
+        return round((k + 1) * 1000 / 60) - round(k * 1000 / 60)
+
+    def frame(self) -> None:
+        """One 60 Hz frame of the exercise (nothing once it has ended)."""
+        run = self.run
+        if run is None or run.done:
+            return
+        run.step(self._ticks())
+        self._frame += 1
+        self.device = run.hand
+        (self.approach_trail if run.approaching else self.trail).append(
+            np.array(run.hand.position))
+        for ev in run.events[self._n_events:]:
+            if ev["type"] in EVENT_SOUNDS:
+                self.app.assets.play(EVENT_SOUNDS[ev["type"]])
+        self._n_events = len(run.events)
+
+    def update(self, dt: float) -> Transition | None:
+        self.acc = min(self.acc + dt, MAX_CATCH_UP_FRAMES * FRAME_S)
+        while self.acc >= FRAME_S - 1e-9:
+            self.frame()
+            self.acc -= FRAME_S
+        return None
+
+    def handle(self, event: pygame.event.Event) -> Transition | None:
+        key = self.pressed(event)
+        if event.type == pygame.KEYDOWN:
+            key = {pygame.K_SPACE: "estop", pygame.K_e: "estop",
+                   pygame.K_ESCAPE: "end"}.get(event.key, key)
+        if key == "estop" and self.driver is not None and not self._closed:
+            self.driver.estop()
+            self.device = self.driver.read()
+        elif key == "end":
+            return Transition("results", self.summary())
+        return None
+
+    def summary(self) -> dict[str, Any]:
+        """What the results scene gets (computed once; ends the run if it is going)."""
+        if self._summary is None:
+            result: dict[str, Any] = {"score": 0, "trials": [], "passive": None}
+            events: list[dict[str, Any]] = []
+            if self.run is not None:
+                self.run.end("ended by the therapist")
+                result["passive"] = self.run.result().to_dict()
+                events = [{"t": round(ev.t, 4), "type": "protective_stop"
+                           if ev.status.label == "protective_stop" else ev.status.label,
+                           "level": ev.level, "reason": ev.reason.text,
+                           "detail": ev.describe()} for ev in self.run.hand.events]
+            if self.error is not None:
+                result["error"] = self.error
+            self._summary = {**self.payload, "result": result, "events": events,
+                             "title": TITLE, "passive_params": self.params}
+        return self._summary
+
+    def exit(self) -> dict[str, Any]:
+        out = self.summary()
+        if self.driver is not None and not self._closed:
+            self.driver.close()  # the robot brakes
+            self._closed = True
+            if self.session_id is not None:
+                recs = self.app.records
+                res = out["result"]["passive"] or {}
+                recs.record_events(self.session_id, [
+                    *out["events"],
+                    {"t": float(res.get("completion_time_s") or 0.0),
+                     "type": "passive_result",
+                     "detail": "completed" if res.get("completion_time_s") is not None
+                     else "not completed",
+                     "completion_time_s": res.get("completion_time_s"),
+                     "stops": len(res.get("stops", []))}])
+                recs.end_session(self.session_id)
+                out["session_id"] = self.session_id
+        return out
+
+    # ---------------------------------------------------------------------- drawing
+    def plane_view(self, surface: pygame.Surface) -> tuple[ScreenView, np.ndarray,
+                                                           np.ndarray, np.ndarray]:
+        """(view, origin [m], u, v): the exercise plane around the path, left of the side
+        panel; a device point p is at scene ((p − origin)·u, (p − origin)·v)."""
+        w, h = surface.get_size()
+        u, v = (np.array(a, dtype=float) for a in self._axes())
+        pts = self._path if self._path is not None else np.zeros((1, 3))
+        a, b = pts @ u, pts @ v
+        lo = np.array([a.min(), b.min()]) - VIEW_MARGIN_M
+        hi = np.array([a.max(), b.max()]) + VIEW_MARGIN_M
+        origin = lo[0] * u + lo[1] * v
+        m = 16
+        rect = (m, common.HUD_H + m, max(50, w - SIDE_W - 3 * m),
+                max(50, h - common.HUD_H - common.FOOTER_H - 2 * m))
+        return ScreenView((float(hi[0] - lo[0]), float(hi[1] - lo[1])), rect), origin, u, v
+
+    def _axes(self) -> tuple[Any, Any]:
+        from therapy.paths import PLANE_AXES
+
+        return PLANE_AXES.get(self.params.plane, PLANE_AXES["xy"])
+
+    def draw(self, surface: pygame.Surface) -> None:
+        a = self.app.assets
+        w, h = surface.get_size()
+        surface.fill(common.BG)
+        if self.run is None:
+            self._header(surface)
+            common.banner(surface, a, "Passive exercise refused", common.BAD)
+            for i, line in enumerate(_wrap(self.error or "", 90)[:4]):
+                common.text(surface, a, line, (w // 2, h // 2 + 50 + 30 * i), 28, common.INK,
+                            anchor="center")
+            return
+        view, origin, u, v = self.plane_view(surface)
+        common.scene_frame(surface, view)  # fills the background too
+        self._header(surface)
+        screen = surface.get_rect()
+
+        def px(p: np.ndarray) -> tuple[int, int]:
+            d = np.asarray(p, dtype=float) - origin
+            x, y = view.px(float(d @ u), float(d @ v))
+            return (min(max(x, -10_000), 10_000), min(max(y, -10_000), 10_000))
+
+        clip = surface.get_clip()
+        x0, y0 = view.px(0.0, view.scene_size_m[1])
+        x1, y1 = view.px(view.scene_size_m[0], 0.0)
+        surface.set_clip(pygame.Rect(x0, y0, x1 - x0, y1 - y0).clip(screen))
+        path = [px(p) for p in self._path]
+        width = max(3, view.length(0.012))
+        pygame.draw.lines(surface, common.STEEL, False, path, width)
+        for q in path:  # round joints: a thick polyline has notches at its vertices
+            pygame.draw.circle(surface, common.STEEL, q, width // 2)
+        pygame.draw.circle(surface, common.MUTED, path[0], max(5, view.length(0.008)), 2)
+        run = self.run
+        for trail, colour in ((self.approach_trail, common.SHADOW), (self.trail, common.HAND)):
+            if len(trail) > 1:
+                pygame.draw.lines(surface, colour, False, [px(p) for p in trail], 2)
+        ref_colour = STATE_COLOURS[run.state]
+        pygame.draw.circle(surface, ref_colour, px(run.reference), view.length(0.02), 4)
+        hand = px(self.device.position)
+        r = max(6, view.length(0.012))
+        pygame.draw.circle(surface, common.HAND, hand, r)
+        pygame.draw.circle(surface, common.INK, hand, r, 2)
+        surface.set_clip(clip)
+        names = {"xy": ("x", "y"), "yz": ("y", "z")}.get(self.params.plane, ("u", "v"))
+        common.text(surface, a, f"{names[0]} to the right, {names[1]} up",
+                    (x0 + 10, y1 - 30), 22, common.MUTED)
+        self._side(surface)
+        if self.device.status != "ok":
+            common.banner(surface, a, f"Robot stopped ({self.device.status.replace('_', ' ')})"
+                          ": passive mode does not resume by itself", common.BAD)
+
+    def _header(self, surface: pygame.Surface) -> None:
+        a = self.app.assets
+        w, _ = surface.get_size()
+        pygame.draw.rect(surface, common.PANEL, pygame.Rect(0, 0, w, common.HUD_H))
+        pygame.draw.line(surface, common.MUTED, (0, common.HUD_H), (w, common.HUD_H), 2)
+        p = self.params
+        common.text(surface, a, f"{TITLE}  ·  {p.path} in {p.plane}, {p.size_m:g} m, "
+                    f"{p.period_s:g} s", (16, 10), 34)
+        who = self.patient_spec or "no virtual patient"
+        common.text(surface, a, f"patient: {who}   ·   robot: simulated {self.app.robot}",
+                    (16, 42), 22, common.MUTED)
+        if self.run is not None:
+            t = max(0.0, self.run.t_exercise)
+            common.text(surface, a, f"time {t:5.1f} s", (w - 16, 10), 34, anchor="topright")
+
+    def _side(self, surface: pygame.Surface) -> None:
+        a, run, p = self.app.assets, self.run, self.params
+        w, _ = surface.get_size()
+        x = w - SIDE_W
+        y = common.HUD_H + 24
+        state = run.state
+        colour = STATE_COLOURS[state]
+        common.text(surface, a, state.upper(), (x, y), 44, colour)
+        detail = STATE_TEXT[state]
+        if run.approaching:
+            detail = "Moving to the path's start"
+        elif state == "waiting" and run.stops and run.stops[-1]["t_release"] is not None:
+            left = p.wait_s - (run.t_exercise - run.stops[-1]["t_release"])
+            detail = f"Resuming in {max(0.0, left):.1f} s at {p.slow_factor:g}× speed"
+        elif state == "finished":
+            detail = f"Path completed in {run.completion_time_s:.1f} s"
+        elif state == "stopped":
+            detail = {"device_stop": "The robot stopped (brake on)",
+                      "timeout": "Not completed in time",
+                      "ended": "Ended"}.get(run.end_reason or "", "Stopped")
+        common.text(surface, a, detail, (x, y + 46), 24, common.INK)
+        # the measured force against the limit, on the device's force-stop scale
+        y += 100
+        f, limit, full = run.force_n, p.force_limit_n, run.safety.force_limit_n
+        common.text(surface, a, f"force {f:5.1f} N   limit {limit:g} N", (x, y), 28)
+        bw, bh = SIDE_W - 30, 22
+        bar = pygame.Rect(x, y + 32, bw, bh)
+        pygame.draw.rect(surface, (225, 229, 235), bar)
+        fill = int(bw * min(1.0, f / full))
+        pygame.draw.rect(surface, common.BAD if f > limit else common.ACCENT,
+                         pygame.Rect(x, y + 32, fill, bh))
+        lx = x + int(bw * min(1.0, limit / full))
+        pygame.draw.line(surface, common.INK, (lx, y + 26), (lx, y + 32 + bh + 6), 3)
+        pygame.draw.rect(surface, common.MUTED, bar, 1)
+        common.text(surface, a, f"0 … {full:g} N (device stop)", (x, y + 60), 20, common.MUTED)
+        y += 100
+        n = len(run.stops)
+        common.text(surface, a, f"spasm holds: {n}", (x, y), 28)
+        if n:
+            s = run.stops[-1]
+            common.text(surface, a, f"last at {s['t_stop']:.1f} s ({s['force_n']:.0f} N)",
+                        (x, y + 30), 22, common.MUTED)
+        common.text(surface, a, f"wait {p.wait_s:g} s, then {p.slow_factor:g}× speed",
+                    (x, y + 60), 22, common.MUTED)
+
+
+def _wrap(s: str, n: int) -> list[str]:
+    """Words of s in lines of at most about n characters."""
+    lines: list[str] = []
+    for word in s.split():
+        if lines and len(lines[-1]) + 1 + len(word) <= n:
+            lines[-1] += " " + word
+        else:
+            lines.append(word)
+    return lines
