@@ -27,6 +27,7 @@ PATIENTS = ("healthy", "mild", "moderate", "severe")
 ASSIST = ("off", "assist", "resist", "channel", "error_aug", "aan")
 RESIST_KINDS = ("viscous", "elastic", "weight")
 MODES = ("game", "passive")
+DEVICES = ("sim", "can-emu", "can")
 PATHS = ("line", "circle", "square")
 PLANES = ("xy", "yz")
 MAX_DURATION_S = 3600.0
@@ -133,6 +134,12 @@ def build_parser() -> argparse.ArgumentParser:
                         "the user's data directory)")
     p.add_argument("--record-as", metavar="ID",
                    help="with --db: the patient id to record under (default virtual-<preset>)")
+    p.add_argument("--device", type=_choice("device", DEVICES), default="sim",
+                   help="sim (default): the simulated robot; can-emu: the CAN master "
+                        "against the emulated CiA 402 drives (python-can virtual bus); "
+                        "can: real drives described by --config (window only)")
+    p.add_argument("--config", metavar="FILE.toml",
+                   help="with --device can: the hardware description (assets/can/*.toml)")
     p.add_argument("--haptic-demo", action="store_true",
                    help="open the device-layer demo window (springs, walls, channel)")
     return p
@@ -173,7 +180,7 @@ def run_headless(args: argparse.Namespace, announce: str) -> int:
                                       args.duration, args.seed, args.level, args.json,
                                       arm_support=args.arm_support / 100.0,
                                       resist_kind=args.resist_kind, db_path=args.db,
-                                      record_as=args.record_as)
+                                      record_as=args.record_as, device=args.device)
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
@@ -323,7 +330,24 @@ def main(argv: list[str] | None = None) -> int:
             parser.error(f"--db {args.db}: directory {Path(args.db).parent} does not exist")
     if args.record_as is not None and not args.db:
         parser.error("--record-as needs --db PATH")
+    if args.config is not None and args.device != "can":
+        parser.error("--config FILE describes real hardware: it needs --device can")
+    if args.device == "can":
+        if args.config is None:
+            parser.error("--device can needs --config FILE.toml (see assets/can/)")
+        from device.can.config import ConfigError, load_config
+
+        try:
+            args.robot = load_config(args.config).robot
+        except (ConfigError, OSError) as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            return 2
+        if args.headless or args.mode == "passive" or not display_available():
+            parser.error("--device can runs real drives in the window only: a headless "
+                         "session's virtual patient cannot move a real arm")
     if args.mode == "passive":
+        if args.device != "sim":
+            parser.error("passive mode runs headless on the simulator (--device sim)")
         return run_passive(args)  # headless; in the window it is a plan's "passive" task
     if args.patient is None:
         args.patient = "moderate"
@@ -344,7 +368,8 @@ def main(argv: list[str] | None = None) -> int:
     from therapy.records import RecordsError
 
     try:
-        App(robot=args.robot, seed=args.seed, db_path=args.db).run()
+        App(robot=args.robot, seed=args.seed, db_path=args.db, device=args.device,
+            config_path=args.config).run()
     except RecordsError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

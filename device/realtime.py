@@ -77,7 +77,8 @@ class ServoSpec:
 
     robot: str = "rehab3d"
     robot_options: tuple[tuple[str, Any], ...] = ()
-    backend: str = "sim"
+    backend: str = "sim"  # "sim", "can-emu" (master + drive emulator) or "can"
+    config_path: str | None = None  # backend "can": the hardware description (TOML)
     seed: int = 0
     dt_s: float = 1e-3
     spin_s: float = 250e-6
@@ -105,9 +106,23 @@ def _build_core(spec: ServoSpec):
     from device.sim import SimBackend
 
     robot = load_robot(spec.robot, **dict(spec.robot_options))
-    if spec.backend != "sim":
-        raise ValueError(f"unknown backend {spec.backend!r}; known backends: sim")
-    backend = SimBackend(robot, seed=spec.seed, dt_s=spec.dt_s)
+    backend: Any
+    if spec.backend == "sim":
+        backend = SimBackend(robot, seed=spec.seed, dt_s=spec.dt_s)
+    elif spec.backend == "can-emu":  # both ends of the virtual bus live in this process
+        from device.can.emulated import EmulatedCanBackend
+
+        backend = EmulatedCanBackend(robot, "cia402", seed=spec.seed)
+    elif spec.backend == "can":
+        from device.can.config import load_config
+        from device.can.master import CanBackend
+
+        if spec.config_path is None:
+            raise ValueError("backend 'can' needs a hardware config (config_path)")
+        backend = CanBackend(robot, load_config(spec.config_path))
+    else:
+        raise ValueError(f"unknown backend {spec.backend!r}; known backends: sim, can-emu, "
+                         f"can")
     backend.open()
     return ServoCore(backend, spec.safety, spec.dt_s)
 

@@ -15,6 +15,7 @@ starts and closed when it ends; tests inject a lockstep driver factory
 
 from __future__ import annotations
 
+import functools
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -48,11 +49,15 @@ SIZE = (1280, 720)
 MIN_SIZE = (800, 600)
 
 
-def realtime_driver(robot: str, seed: int, safety: Any = None) -> Any:
+def realtime_driver(robot: str, seed: int, safety: Any = None, device: str = "sim",
+                    config_path: str | None = None) -> Any:
+    """The device in its real-time servo process: the simulator, the CAN master against
+    the drive emulator ("can-emu"), or real drives ("can", described by `config_path`)."""
     from device.realtime import RealtimeDriver, ServoSpec
     from device.safety import SafetyConfig
 
-    return RealtimeDriver(ServoSpec(robot=robot, seed=seed,
+    return RealtimeDriver(ServoSpec(robot=robot, seed=seed, backend=device,
+                                    config_path=config_path,
                                     safety=safety or SafetyConfig())).open()
 
 
@@ -61,11 +66,16 @@ class App:
                  driver_factory: Callable[..., Any] = realtime_driver,
                  surface: pygame.Surface | None = None, sound: bool = True,
                  db_path: str | Path | None = None,
-                 pin_clock: Callable[[], float] = time.monotonic) -> None:
+                 pin_clock: Callable[[], float] = time.monotonic,
+                 device: str = "sim", config_path: str | None = None) -> None:
         from therapy.records import default_db_path
 
         self.robot = robot
         self.seed = seed
+        self.device = device
+        if driver_factory is realtime_driver and (device, config_path) != ("sim", None):
+            driver_factory = functools.partial(realtime_driver, device=device,
+                                               config_path=config_path)
         self.driver_factory = driver_factory
         self._offscreen = surface
         self._sound = sound
@@ -110,7 +120,8 @@ class App:
         pygame.init()
         if self._offscreen is None:
             self.surface = pygame.display.set_mode(SIZE, pygame.RESIZABLE)
-            pygame.display.set_caption(f"Arm therapy games — simulated {self.robot}")
+            where = {"sim": "simulated", "can-emu": "emulated CAN"}.get(self.device, "CAN")
+            pygame.display.set_caption(f"Arm therapy games — {where} {self.robot}")
         elif pygame.display.get_surface() is None:
             # off-screen: pygame_gui converts its images to the display's pixel format,
             # so a (hidden, 1×1) display must exist

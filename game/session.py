@@ -187,7 +187,8 @@ def run_headless_session(game: str, robot: str = "rehab3d", patient: str = "mode
                          level: int = 1, json_path: str | Path | None = None,
                          arm_support: float = 1.0, resist_kind: str = "viscous",
                          db_path: str | Path | None = None, record_as: str | None = None,
-                         *, workspace: Workspace | None = None) -> dict[str, Any]:
+                         *, workspace: Workspace | None = None, device: str = "sim",
+                         ) -> dict[str, Any]:
     """Play `game` with a virtual patient on the simulated `robot` in lockstep and return
     (and optionally write) the result (keys: see the README's headless contract). With
     `db_path` the session is recorded (`therapy.records`) under the patient `record_as`
@@ -201,7 +202,10 @@ def run_headless_session(game: str, robot: str = "rehab3d", patient: str = "mode
     which (`layout`, `layout_box` {lower, upper} [m], and `calibration_id` when
     calibrated). The virtual patient's own arm (its reach around its rest point) stays
     defined on the robot's nominal box whatever the layout: the layout moves the task's
-    objects, not the patient's reach."""
+    objects, not the patient's reach.
+
+    `device` is "sim" (the Pinocchio simulator directly) or "can-emu" (the CAN master
+    against the CiA 402 drive emulator on a python-can virtual bus, same plant)."""
     from device.robots import load_robot
     from device.servo import LockstepDriver
     from device.sim import SimBackend
@@ -219,6 +223,14 @@ def run_headless_session(game: str, robot: str = "rehab3d", patient: str = "mode
         raise ValueError(f"workspace must be a therapy.workspace.Workspace, got "
                          f"{type(workspace).__name__}")
     rob = load_robot(robot)
+    if device == "sim":
+        backend: Any = SimBackend(rob, seed=seed)
+    elif device == "can-emu":  # refuses a robot whose drives are on several buses
+        from device.can.emulated import EmulatedCanBackend
+
+        backend = EmulatedCanBackend(rob, "cia402", seed=seed)
+    else:
+        raise ValueError(f"unknown device {device!r}; valid devices: sim, can-emu")
     nominal = default_workspace(rob)
     ws, layout, calibration_id = nominal, "default", None
     if workspace is not None:
@@ -250,7 +262,6 @@ def run_headless_session(game: str, robot: str = "rehab3d", patient: str = "mode
     rng = np.random.default_rng(seed)
     task = fit_task_to_robot(make_task(game, ws, level=level, duration_s=duration_s,
                                        rng=rng), rob.joint_names)
-    backend = SimBackend(rob, seed=seed)
     vp = VirtualPatient(params, nominal, rng, grip_full_scale_n=backend.grip_full_scale_n)
     with LockstepDriver(backend) as drv:
         session = TaskSession(task, drv, rob.max_stiffness_n_per_m, assist, vp,
@@ -267,7 +278,7 @@ def run_headless_session(game: str, robot: str = "rehab3d", patient: str = "mode
     result: dict[str, Any] = {
         "game": game, "robot": robot, "patient": patient, "assist": assist,
         "arm_support_pct": round(100.0 * arm_support, 3), "resist_kind": resist_kind,
-        "level": level, "seed": seed, "duration_s": float(duration_s),
+        "level": level, "seed": seed, "duration_s": float(duration_s), "device": device,
         "sim_time_s": round(sim_time, 6), "wall_time_s": round(wall, 4),
         "speedup": round(sim_time / wall, 2) if wall > 0 else None,
         "score": task.score,

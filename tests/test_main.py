@@ -256,3 +256,26 @@ def test_calibrate_command_refuses_bad_arguments(tmp_path, capsys):
             main.main(["calibrate", *argv])
         assert message in capsys.readouterr().err
     assert not (tmp_path / "no").exists()
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--device", "can"], "--device can needs --config FILE.toml"),
+    (["--config", "assets/can/rehab3d.toml"], "it needs --device can"),
+    (["--headless", "--device", "can", "--config", "assets/can/rehab3d.toml"],
+     "window only"),
+    (["--mode", "passive", "--device", "can-emu"], "passive mode runs headless on the "
+                                                  "simulator"),
+])
+def test_device_arguments_are_checked(argv, message, capsys):
+    with pytest.raises(SystemExit) as e:
+        main.main(argv)
+    assert e.value.code == 2
+    assert message in capsys.readouterr().err
+
+
+def test_a_bad_hardware_config_names_the_file_and_key(tmp_path, capsys):
+    bad = tmp_path / "hw.toml"
+    bad.write_text('robot = "rehab3d"\nservo_rate_hz = -5\n')
+    assert main.main(["--device", "can", "--config", str(bad)]) == 2
+    err = capsys.readouterr().err
+    assert "hw.toml" in err and "servo_rate_hz" in err

@@ -16,7 +16,14 @@ def _sim(name: str) -> Backend:
     return SimBackend(load_robot(name), seed=0)
 
 
+def _can_emu(name: str) -> Backend:
+    from device.can.emulated import EmulatedCanBackend
+
+    return EmulatedCanBackend(load_robot(name), "cia402", seed=0)
+
+
 BACKENDS = {
+    "can-emu-rehab3d": lambda: _can_emu("rehab3d"),
     "sim-rehab3d": lambda: _sim("rehab3d"),
     "sim-exo5": lambda: _sim("exo5"),
     "sim-wrex5": lambda: _sim("wrex5"),

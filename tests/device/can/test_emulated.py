@@ -1,0 +1,49 @@
+"""`--device can-emu`: a headless game played through the CAN master and the emulated
+CiA 402 drives matches the same session on the simulator, and what the emulated run
+cannot serve is refused with the reason."""
+
+from __future__ import annotations
+
+import threading
+
+import numpy as np
+import pytest
+
+from device.can.emulated import EmulatedCanBackend, emulated_config
+from device.robots import load_robot
+from game.session import run_headless_session
+
+#: tolerances of can-emu against sim (measured: shelves 30 s, moderate, seed 0: score
+#: 60 vs 60, 6 vs 6 successes of 7 trials, mean movement time 3.20 vs 3.49 s): the bus
+#: adds one servo period of delay, 1 ‰ torque quantisation and a filtered velocity
+SCORE_TOL = 10
+SUCCESS_TOL = 1
+MOVEMENT_TIME_REL = 0.25
+
+
+@pytest.mark.timeout(120)
+def test_a_headless_session_over_the_emulated_bus_matches_the_simulator() -> None:
+    threads = threading.active_count()
+    sim = run_headless_session("shelves", duration_s=30.0, seed=0)
+    emu = run_headless_session("shelves", duration_s=30.0, seed=0, device="can-emu")
+    assert emu["device"] == "can-emu" and emu["device_status"] == "ok"
+    assert not [e for e in emu["events"] if e["type"] in ("protective_stop", "fault")]
+    assert abs(emu["score"] - sim["score"]) <= SCORE_TOL
+    assert abs(emu["successes"] - sim["successes"]) <= SUCCESS_TOL
+    assert abs(len(emu["trials"]) - len(sim["trials"])) <= 1
+    mt = [np.mean([t["movement_time_s"] for t in r["trials"]]) for r in (sim, emu)]
+    assert mt[1] == pytest.approx(mt[0], rel=MOVEMENT_TIME_REL)
+    assert emu["sim_time_s"] == pytest.approx(sim["sim_time_s"], abs=1e-6)
+    assert threading.active_count() == threads  # emulator and master threads ended
+
+
+def test_the_emulated_configuration_and_its_refusals() -> None:
+    cfg = emulated_config("rehab3d", "cia402", "chan-x")
+    assert [b.interface for b in cfg.buses] == ["virtual"] and cfg.buses[0].channel == "chan-x"
+    assert {j.protocol for j in cfg.joints} == {"cia402"} and cfg.force_sensor is None
+    with pytest.raises(ValueError, match="sit on 2 buses"):
+        EmulatedCanBackend(load_robot("exo5"))
+    with pytest.raises(ValueError, match="valid: cia402, ak_mit"):
+        emulated_config("rehab3d", "ethercat", "c")
+    with pytest.raises(ValueError, match="valid devices: sim, can-emu"):
+        run_headless_session("shelves", device="ethercat")
