@@ -47,3 +47,26 @@ def test_the_emulated_configuration_and_its_refusals() -> None:
         emulated_config("rehab3d", "ethercat", "c")
     with pytest.raises(ValueError, match="valid devices: sim, can-emu"):
         run_headless_session("shelves", device="ethercat")
+
+
+@pytest.mark.timeout(60)
+def test_the_real_time_servo_process_runs_the_emulated_bus() -> None:
+    """The window's driver with `--device can-emu`: master and emulator both live in the
+    servo process (a virtual bus does not cross processes) and keep real time."""
+    import time
+
+    from device.fields import GravityCompensation
+    from device.realtime import RealtimeDriver, ServoSpec
+
+    drv = RealtimeDriver(ServoSpec(robot="rehab3d", backend="can-emu")).open()
+    try:
+        drv.set_field(GravityCompensation(device=1.0, arm=1.0))
+        t0, s0 = time.perf_counter(), drv.read()
+        while time.perf_counter() - t0 < 1.0:
+            drv.keepalive()
+            time.sleep(0.02)
+        s1 = drv.read()
+        assert s1.status == "ok", s1.events
+        assert s1.t - s0.t == pytest.approx(time.perf_counter() - t0, abs=0.3)
+    finally:
+        drv.close()
