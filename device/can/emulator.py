@@ -173,7 +173,6 @@ NMT_START, NMT_STOP, NMT_ENTER_PREOP, NMT_RESET_NODE, NMT_RESET_COMM = 0x01, 0x0
 ABORT_TOGGLE = 0x05030000
 ABORT_COMMAND = 0x05040001
 ABORT_OUT_OF_MEMORY = 0x05040005
-ABORT_UNSUPPORTED = 0x06010000
 ABORT_WRITE_ONLY = 0x06010001
 ABORT_READ_ONLY = 0x06010002
 ABORT_NO_OBJECT = 0x06020000
@@ -187,7 +186,6 @@ ABORT_NO_SUBINDEX = 0x06090011
 ABORT_INVALID_VALUE = 0x06090030
 ABORT_VALUE_HIGH = 0x06090031
 ABORT_VALUE_LOW = 0x06090032
-ABORT_DEVICE_STATE = 0x08000022
 
 # EMCY codes.
 EMCY_RESET = 0x0000
@@ -448,6 +446,9 @@ class EmulatorStats:
     emcy_sent: int = 0
     #: thread time spent handling frames and timers [s] (for load measurements)
     busy_s: float = 0.0
+    #: longest wait of a received frame between its send and its handling [s] (how late
+    #: the emulator thread was scheduled; the virtual bus stamps frames with time.time())
+    max_rx_delay_s: float = 0.0
 
     def bad(self, reason: str) -> None:
         self.bad_frames += 1
@@ -1422,8 +1423,10 @@ class AkMitMotor:
 class Emulator:
     """The emulated drives of one robot on one virtual channel, served by one thread.
     Built and started by `run_emulator`. Attributes: `robot`, `protocol`, `channel`,
-    `node_ids`, `backend` (the plant, an `EmulatedPlant`), `drives` ({node_id: drive},
-    for inspection), `motor_configs`, `stats`, `powered`."""
+    `node_ids`, `dt_s`, `backend` (the plant, an `EmulatedPlant`), `drives` ({node_id:
+    Cia402Drive or AkMitMotor}, for inspection), `motor_configs`, `stats`, `powered`,
+    `alive`, `error`. Methods (thread-safe): `set_human`, `inject_emcy`, `power_cut`,
+    `power_restore`, `stop`, `paused` (a context holding the thread)."""
 
     def __init__(self, robot: str | Robot, protocol: str, channel: str,
                  node_ids: Sequence[int] | None = None, *, seed: int = 0,
@@ -1505,6 +1508,14 @@ class Emulator:
     def stop(self) -> None:
         """Ask the thread to end (`run_emulator` joins it on exit)."""
         self._stop.set()
+
+    @contextlib.contextmanager
+    def paused(self) -> Iterator[None]:
+        """Hold the emulator thread (for scripted bursts of frames in tests): frames sent
+        meanwhile queue up and are handled in order, all before any timer runs, when the
+        block ends."""
+        with self._lock:
+            yield
 
     # ---------------------------------------------------- used by the drives
     def send(self, cob_id: int, data: bytes) -> None:
@@ -1663,6 +1674,9 @@ class Emulator:
     def _dispatch(self, msg: can.Message) -> None:
         stats = self.stats
         stats.frames_in += 1
+        delay = time.time() - msg.timestamp
+        if delay > stats.max_rx_delay_s:
+            stats.max_rx_delay_s = delay
         if msg.is_error_frame:
             stats.bad("error frame")
         elif msg.is_remote_frame:

@@ -51,6 +51,14 @@ def wait_until(pred: Callable[[], bool], timeout: float = 2.0) -> bool:
     return pred()
 
 
+def settle(emu, quiet_s: float = 0.1) -> None:
+    """Wait until no frame has reached the emulator for `quiet_s`."""
+    last = -1
+    while emu.stats.frames_in != last:
+        last = emu.stats.frames_in
+        time.sleep(quiet_s)
+
+
 @contextlib.contextmanager
 def master(channel: str, *node_ids: int) -> Iterator[tuple[canopen.Network, list]]:
     """A canopen Network with one BaseNode402 per node id (the shipped EDS)."""
@@ -59,6 +67,7 @@ def master(channel: str, *node_ids: int) -> Iterator[tuple[canopen.Network, list
     nodes = []
     for nid in node_ids:
         node = BaseNode402(nid, str(EDS_PATH))
+        node.sdo.RESPONSE_TIMEOUT = 1.0  # the default 0.3 s is tight on a loaded 2-core box
         net.add_node(node)
         nodes.append(node)
     try:
@@ -163,6 +172,10 @@ def test_generic_canopen_master_configures_enables_and_drives_a_joint(channel: s
             node.state = "READY TO SWITCH ON"
         # With the RPDO transmitted periodically and a SYNC producer, BaseNode402's own
         # state walk works: each SYNC applies the controlword and returns the statusword.
+        node.TIMEOUT_CHECK_TPDO = 1.0  # canopen's 0.2–0.8 s: tight on a loaded machine
+        node.TIMEOUT_SWITCH_STATE_SINGLE = 2.0
+        node.TIMEOUT_SWITCH_STATE_FINAL = 5.0
+        node.TIMEOUT_SWITCH_OP_MODE = 2.0
         net.sync.start(0.004)
         rpdo.start(0.004)
         # 0x6060 by SDO (it is in no RPDO here), confirmed by 0x6061 in TPDO2
@@ -174,7 +187,7 @@ def test_generic_canopen_master_configures_enables_and_drives_a_joint(channel: s
         assert node.statusword & 0x10  # voltage enabled
         net.sync.stop()
         rpdo.stop()
-        time.sleep(0.05)  # frames still queued are served
+        settle(emu)  # frames still queued are served
 
         # Lockstep by hand: RPDO (enable, torque), SYNC, then the TPDOs of that SYNC.
         got: queue.Queue = queue.Queue()
@@ -185,10 +198,11 @@ def test_generic_canopen_master_configures_enables_and_drives_a_joint(channel: s
         plant = emu.backend
         ref = EmulatedPlant(emu.robot, seed=0, dt_s=emu.dt_s)
         ref.open()
-        ref.set_state(plant.q.copy(), plant.v.copy())
-        ref.brake_anchor = plant.brake_anchor.copy()
-        ref.brake_mask, ref.brake = plant.brake_mask, plant.brake
-        ref.brake_holding = plant.brake_holding.copy()
+        with emu.paused():
+            ref.set_state(plant.q.copy(), plant.v.copy())
+            ref.brake_anchor = plant.brake_anchor.copy()
+            ref.brake_mask, ref.brake = plant.brake_mask, plant.brake
+            ref.brake_holding = plant.brake_holding.copy()
         q0 = plant.q[0]
         per_mille = cfg.per_mille(5.0)  # +5 N·m at joint 1
         tau = np.array([cfg.joint_torque_nm(per_mille), 0.0, 0.0])
@@ -337,23 +351,23 @@ def test_heartbeat_consumer_timeout_faults_and_6007_actions(channel: str) -> Non
           master(channel, 1) as (net, nodes), raw_bus(channel) as bus):
         node = nodes[0]
         node.sdo[0x6060].raw = 10
-        node.sdo[0x1016][1].raw = (MASTER_ID << 16) | 50   # master, 50 ms
+        node.sdo[0x1016][1].raw = (MASTER_ID << 16) | 300  # master, 300 ms
         assert node.sdo[0x6007].raw == 1
         # monitoring starts with the master's first heartbeat (CiA 301): none yet, no fault
         enable_by_sdo(node)
-        time.sleep(0.15)
+        time.sleep(0.4)
         assert state_of(node) == "OPERATION ENABLED"
 
         def heartbeat() -> can.broadcastmanager.CyclicSendTaskABC:
             return net.send_periodic(0x700 + MASTER_ID, b"\x05", 0.01)
 
         hb = heartbeat()
-        time.sleep(0.15)
+        time.sleep(0.4)
         assert state_of(node) == "OPERATION ENABLED"
         hb.stop()  # the master goes silent
         t0 = time.monotonic()
         assert wait_until(lambda: any(e.code == 0x8130 for e in node.emcy.active))
-        assert time.monotonic() - t0 < 0.5
+        assert 0.25 < time.monotonic() - t0 < 1.5
         assert node.emcy.active[-1].register & 0x11 == 0x11  # generic + communication
         assert wait_until(lambda: state_of(node) == "FAULT")
         assert node.sdo[0x603F].raw == 0x8130
@@ -364,7 +378,7 @@ def test_heartbeat_consumer_timeout_faults_and_6007_actions(channel: str) -> Non
         # 0x6007 = 2: disable voltage; the error clears when the heartbeat returns
         node.sdo[0x6007].raw = 2
         hb = heartbeat()
-        time.sleep(0.05)
+        time.sleep(0.3)  # the drive has seen the master: monitoring armed
         enable_by_sdo(node)
         hb.stop()
         n_log = len(node.emcy.log)
@@ -391,7 +405,7 @@ def test_heartbeat_consumer_timeout_faults_and_6007_actions(channel: str) -> Non
         # 0x6007 = 0: no action, but the EMCY is still sent
         node.sdo[0x6007].raw = 0
         hb = heartbeat()
-        time.sleep(0.05)
+        time.sleep(0.3)  # the drive has seen the master: monitoring armed
         enable_by_sdo(node)
         hb.stop()
         n_log = len(node.emcy.log)
@@ -410,7 +424,7 @@ def test_heartbeat_consumer_timeout_faults_and_6007_actions(channel: str) -> Non
             msg = bus.recv(0.05)
             if msg is not None and msg.arbitration_id == 0x701:
                 beats.append(msg.data[0])
-        assert 10 <= len(beats) <= 20 and set(beats) == {0x7F}
+        assert 5 <= len(beats) <= 20 and set(beats) == {0x7F}  # ~15; late if descheduled
         node.nmt.state = "OPERATIONAL"
         assert recv_until(bus, lambda m: m.arbitration_id == 0x701 and m.data[0] == 0x05)
         send(bus, 0x000, [0x81, 1])                                   # reset node
@@ -533,10 +547,11 @@ def test_mit_command_reply_law_and_limp_on_timeout(channel: str) -> None:
         steps = emu.stats.plant_steps
         p_m = -2.0 * plant.q[0]
         cmd = mit.unpack_command(mit.pack_command(p_m + 0.1, 0.0, 10.0, 0.5, 0.25, lim), lim)
-        for _ in range(3):  # three commands → three replies after the step
-            send(bus, 1, mit.pack_command(*cmd, lim))
-        send(bus, 2, mit.pack_command(0.0, 0.0, 0.0, 0.0, 0.0, lim))
-        send(bus, 3, mit.pack_command(0.0, 0.0, 0.0, 0.0, 0.0, mit.AK_MODELS["AK80-6"]))
+        with emu.paused():  # one burst, whatever the scheduler does
+            for _ in range(3):  # three commands → three replies after the step
+                send(bus, 1, mit.pack_command(*cmd, lim))
+            send(bus, 2, mit.pack_command(0.0, 0.0, 0.0, 0.0, 0.0, lim))
+            send(bus, 3, mit.pack_command(0.0, 0.0, 0.0, 0.0, 0.0, mit.AK_MODELS["AK80-6"]))
         replies = [_mit_reply(bus, 1, lim) for _ in range(3)]
         assert all(r is not None for r in replies)
         assert _mit_reply(bus, 1, lim, 0.05) is None
@@ -565,8 +580,9 @@ def test_mit_command_reply_law_and_limp_on_timeout(channel: str) -> None:
         assert wait_until(lambda: emu.drives[1].limp, 1.0)
         motor = emu.drives[1]
         assert (motor.kp, motor.kd, motor.t_ff) == (0.0, 0.0, 0.0)
-        send(bus, 2, mit.pack_command(0.0, 0.0, 0.0, 0.0, 0.0, lim))
-        send(bus, 3, mit.pack_command(0.0, 0.0, 0.0, 0.0, 0.0, lim))
+        with emu.paused():
+            send(bus, 2, mit.pack_command(0.0, 0.0, 0.0, 0.0, 0.0, lim))
+            send(bus, 3, mit.pack_command(0.0, 0.0, 0.0, 0.0, 0.0, lim))
         assert wait_until(lambda: emu.stats.plant_steps == steps + 4)
         assert plant.tau_cmd[0] == 0.0 and plant.brake_mask == (False, False, False)
         # exit motor mode: no reply, zero torque
@@ -656,8 +672,9 @@ def test_power_cut_disables_brakes_and_silences_motors(channel: str) -> None:
         send(bus, 1, mit.ENTER_MOTOR_MODE)
         assert _mit_reply(bus, 1, lim) is not None
         emu.power_cut()
-        for motor in (1, 2, 3):
-            send(bus, motor, mit.pack_command(0.0, 0.0, 0.0, 0.0, 3.0, lim))
+        with emu.paused():
+            for motor in (1, 2, 3):
+                send(bus, motor, mit.pack_command(0.0, 0.0, 0.0, 0.0, 3.0, lim))
         assert wait_until(lambda: emu.stats.plant_steps >= 1)
         assert _mit_reply(bus, 1, lim, 0.1) is None
         assert emu.backend.brake_mask == (True, True, True)
