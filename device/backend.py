@@ -9,16 +9,25 @@ I/O on a closed backend is an error. Timing and safety belong to the servo loop
 
 from __future__ import annotations
 
+import math
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from device.robots.base import Robot
+from device.state import Reason, Status
 
 
 class BackendError(RuntimeError):
-    """A backend could not read or write (lost feedback, bus error, closed backend)."""
+    """A backend could not read or write (lost feedback, bus error, closed backend).
+
+    `status`, `reason` and `detail` say which stop the servo loop makes and why (a fault
+    for lost feedback unless a backend says more, e.g. the CAN backend's EMCY code)."""
+
+    status: Status = Status.FAULT
+    reason: Reason = Reason.FEEDBACK_LOST
+    detail: float = math.nan
 
 
 @dataclass(slots=True)

@@ -202,8 +202,8 @@ class ServoCore:
             safety.trip(t, LEVEL_SOFTWARE, Reason.OVERRUN, Status.PROTECTIVE_STOP, period_s)
         try:
             s = self.backend.read()
-        except BackendError:
-            safety.trip(t, LEVEL_SOFTWARE, Reason.FEEDBACK_LOST, Status.FAULT)
+        except BackendError as e:  # the backend says which stop (default: a fault)
+            safety.trip(t, LEVEL_SOFTWARE, e.reason, e.status, e.detail)
             self._hold()
             return
         q, v, f = s.q, s.v, s.force_n
@@ -291,8 +291,8 @@ class ServoCore:
     def _write(self, tau: np.ndarray, brake: bool) -> None:
         try:
             self.backend.write(tau, brake)
-        except BackendError:
-            self.safety.trip(self.t, LEVEL_SOFTWARE, Reason.FEEDBACK_LOST, Status.FAULT)
+        except BackendError as e:
+            self.safety.trip(self.t, LEVEL_SOFTWARE, e.reason, e.status, e.detail)
 
     # ------------------------------------------------------------------- state
     def hand_state(self) -> HandState:

@@ -44,6 +44,10 @@ class Reason(IntEnum):
     RESET = 12
     SERVO_LOST = 13
     POSITION_IMPLAUSIBLE = 14
+    DRIVE_FAULT = 15
+    BUS_ERROR = 16
+    POWER_CUT = 17
+    DRIVE_STATE = 18
 
     @property
     def text(self) -> str:
@@ -66,6 +70,10 @@ _REASON_TEXT = {
     Reason.RESET: "stop reset by operator",
     Reason.SERVO_LOST: "servo process not responding",
     Reason.POSITION_IMPLAUSIBLE: "joint position beyond the mechanical range (sensor fault)",
+    Reason.DRIVE_FAULT: "drive fault (EMCY; the detail is its code)",
+    Reason.BUS_ERROR: "CAN bus error or bus-off",
+    Reason.POWER_CUT: "motor power cut (hard-wired emergency stop?)",
+    Reason.DRIVE_STATE: "a drive left operation enabled",
 }
 
 #: Safety levels after seed 000 (000_8f88779017f90984.txt, section 3.1).

@@ -84,7 +84,10 @@ against the emulated plant's true velocity (a 300 N/m spring pulling the handle 
 joint speeds 0.2 rad/s RMS, 1.5 s): joint error RMS / max 0.020 / 0.063 rad/s unfiltered,
 0.013 / 0.044 at 200 Hz, 0.0084 / 0.030 at 100 Hz, 0.0062 / 0.033 at 50 Hz (handle:
 8.6 mm/s RMS at 100 Hz); 100 Hz keeps the lag short for damping terms. AK replies carry
-velocity (12 bit): used as is.
+velocity (12 bit): used as is. Sensors: force = INT16 counts × `scale_n_per_count`, taken
+as the base frame (the config has no mounting rotation); grip force likewise, grip =
+force / `full_scale_n` clipped to 0..1; without sensors both read zero. No hard-stop
+flags (`Sensors.hard_stop` is None).
 
 Wait bound (`read_timeout_s`): hardware `0.5·T` (the frames of the previous SYNC are
 normally already queued), then the reading is used stale and its age grows. Lockstep
@@ -154,7 +157,7 @@ from device.backend import Backend, BackendError, Sensors
 from device.can import mit
 from device.can.config import BusConfig, HardwareConfig, JointConfig, SensorConfig
 from device.robots.base import Robot
-from device.state import Status
+from device.state import Reason, Status
 
 __all__ = ["DEFAULT_EDS", "CanBackend", "CanBackendError", "emulator_motor_configs",
            "default_bus_factory"]
@@ -214,9 +217,11 @@ class CanBackendError(BackendError):
 
     def __init__(self, message: str, *, status: Status = Status.FAULT,
                  detail: float = math.nan, bus: str | None = None,
-                 node_id: int | None = None, code: int | None = None) -> None:
+                 node_id: int | None = None, code: int | None = None,
+                 reason: Reason = Reason.FEEDBACK_LOST) -> None:
         super().__init__(message)
         self.status = status
+        self.reason = reason
         self.detail = float(detail)
         self.bus = bus
         self.node_id = node_id
@@ -345,8 +350,9 @@ class _Motor:
 
     def command(self, tau_joint: float) -> bytes:
         """The MIT frame for joint torque `tau_joint` (finite): pure torque, kp = kd = 0.
-        The firmware's coding truncates; half a code is added so it rounds (zero torque
-        codes as zero within half a code, not one code below)."""
+        The firmware's coding truncates (half a code low on average); half a code is
+        added so it rounds to the nearest code instead. The 12-bit range has no exact
+        zero: 0 N·m goes out as +0.0044 N·m on an AK80-9 (truncated: −0.0044)."""
         j = self.joint
         t = tau_joint / (j.direction * j.gear_ratio)
         t = self.t_max if t > self.t_max else (-self.t_max if t < -self.t_max else t)
@@ -511,7 +517,7 @@ class CanBackend(Backend):
         err = self._fault
         assert err is not None
         raise CanBackendError(str(err), status=err.status, detail=err.detail, bus=err.bus,
-                              node_id=err.node_id, code=err.code)
+                              node_id=err.node_id, code=err.code, reason=err.reason)
 
     def _send(self, b: _Bus, msg: can.Message) -> bool:
         """Send one frame; a failure latches a bus error (returns False)."""
@@ -522,7 +528,7 @@ class CanBackend(Backend):
             self._latch(CanBackendError(
                 f"CAN bus {b.name!r}: send of 0x{msg.arbitration_id:03X} failed: "
                 f"{type(e).__name__}: {e} (bus error / bus-off?)",
-                status=Status.PROTECTIVE_STOP, bus=b.name))
+                status=Status.PROTECTIVE_STOP, bus=b.name, reason=Reason.BUS_ERROR))
             return False
         self.stats["frames_out"] += 1
         return True
@@ -925,7 +931,8 @@ class CanBackend(Backend):
             self.stats["recv_errors"] += 1
             self._latch(CanBackendError(f"CAN bus {b.name!r}: receive failed: "
                                         f"{type(e).__name__}: {e}",
-                                        status=Status.PROTECTIVE_STOP, bus=b.name))
+                                        status=Status.PROTECTIVE_STOP, bus=b.name,
+                                        reason=Reason.BUS_ERROR))
 
     def _heartbeat(self, b: _Bus, force: bool = False) -> None:
         now = time.monotonic()
@@ -1040,7 +1047,7 @@ class CanBackend(Backend):
                 self._latch(CanBackendError(
                     f"CAN bus {b.name!r}: error frame received (id 0x{f.arbitration_id:X}, "
                     f"data {bytes(f.data).hex() or '-'}): bus error / bus-off",
-                    status=Status.PROTECTIVE_STOP, bus=b.name))
+                    status=Status.PROTECTIVE_STOP, bus=b.name, reason=Reason.BUS_ERROR))
                 return
         for b in self.buses:
             for d in b.drives:
@@ -1051,7 +1058,7 @@ class CanBackend(Backend):
                         f"{d.label} statusword 0x{d.status:04X} shows voltage disabled "
                         f"({state_name(d.status)}){emcy}",
                         status=Status.PROTECTIVE_STOP, bus=b.name,
-                        node_id=d.joint.node_id))
+                        node_id=d.joint.node_id, reason=Reason.POWER_CUT))
                     return
         for b in self.buses:
             if b.emcy:
@@ -1060,14 +1067,16 @@ class CanBackend(Backend):
                 self._latch(CanBackendError(
                     f"CAN bus {b.name!r}: EMCY 0x{code:04X} (error register 0x{reg:02X}) from "
                     f"node {node}{self._joint_of(b, node)}",
-                    status=Status.FAULT, detail=code, bus=b.name, node_id=node, code=code))
+                    status=Status.FAULT, detail=code, bus=b.name, node_id=node, code=code,
+                    reason=Reason.DRIVE_FAULT))
                 return
             if b.nmt_bad:
                 node, state = b.nmt_bad[0]
                 self._latch(CanBackendError(
                     f"CAN bus {b.name!r}: node {node}{self._joint_of(b, node)} reports NMT "
                     f"state {_NMT_STATES.get(state, hex(state))} (reset or stopped?)",
-                    status=Status.FAULT, detail=node, bus=b.name, node_id=node))
+                    status=Status.FAULT, detail=node, bus=b.name, node_id=node,
+                    reason=Reason.DRIVE_STATE))
                 return
         for b in self.buses:
             sc = b.sync_count
@@ -1085,7 +1094,8 @@ class CanBackend(Backend):
                     self._latch(CanBackendError(
                         f"CAN bus {b.name!r}: {d.label} left {want}: now "
                         f"{state_name(sw)} (statusword 0x{sw:04X})",
-                        status=Status.FAULT, detail=sw, bus=b.name, node_id=d.joint.node_id))
+                        status=Status.FAULT, detail=sw, bus=b.name, node_id=d.joint.node_id,
+                        reason=Reason.DRIVE_STATE))
                     return
         for b in self.buses:
             self._check_ages(b)

@@ -70,3 +70,33 @@ def test_the_real_time_servo_process_runs_the_emulated_bus() -> None:
         assert s1.t - s0.t == pytest.approx(time.perf_counter() - t0, abs=0.3)
     finally:
         drv.close()
+
+
+@pytest.mark.timeout(60)
+def test_can_stops_reach_the_servo_with_their_status_reason_and_code() -> None:
+    """An EMCY is a fault carrying its code; the hard-wired power cut a protective stop;
+    neither restarts motion after a reset and a fresh field."""
+    from device.fields import GravityCompensation
+    from device.servo import LockstepDriver
+    from device.state import Reason
+
+    for provoke, status, reason, detail in (
+            (lambda emu: emu.inject_emcy(2, 0x2310), "fault", Reason.DRIVE_FAULT, 0x2310),
+            (lambda emu: emu.power_cut(), "protective_stop", Reason.POWER_CUT, None)):
+        backend = EmulatedCanBackend(load_robot("rehab3d"))
+        with LockstepDriver(backend) as drv:
+            drv.set_field(GravityCompensation(device=1.0, arm=1.0))
+            drv.keepalive()
+            assert drv.step(50).status == "ok"
+            provoke(backend.emulator)
+            drv.keepalive()
+            s = drv.step(5)
+            assert s.status == status and s.holding
+            ev = s.events[-1]
+            assert ev.reason is reason, ev
+            if detail is not None:
+                assert ev.detail == detail
+            drv.reset()
+            drv.set_field(GravityCompensation(device=1.0, arm=1.0))
+            drv.keepalive()
+            assert drv.step(20).status != "ok"  # no automatic restart of motion

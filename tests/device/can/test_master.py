@@ -40,7 +40,7 @@ from device.fields import GravityCompensation, Spring
 from device.robots import load_robot
 from device.servo import LockstepDriver
 from device.sim import SimBackend
-from device.state import Reason, Status
+from device.state import Status
 
 pytestmark = pytest.mark.timeout(60)
 
@@ -163,11 +163,15 @@ def tick_until_stopped(d: LockstepDriver, max_ticks: int = 50) -> int:
 def assert_stopped(d: LockstepDriver, backend: CanBackend, status: Status, text: str) -> None:
     # one more tick: a stop raised by write() shows as holding from the next tick on
     s = d.step(1)
-    assert s.status in (status.label, Status.FAULT.label) and s.holding, s
-    assert any(ev.reason is Reason.FEEDBACK_LOST for ev in s.events), s.events
     err = backend.last_error
     assert isinstance(err, CanBackendError) and err.status is status, err
     assert text in str(err), str(err)
+    # the servo makes the stop the backend asked for, with its reason and detail
+    assert s.status == status.label and s.holding, s
+    ev = s.events[0]
+    assert (ev.status, ev.reason) == (status, err.reason), s.events
+    if err.code is not None:
+        assert ev.detail == err.code
 
 
 def assert_no_restart(d: LockstepDriver, backend: CanBackend, rec: Recorder | None = None,
@@ -673,9 +677,11 @@ def test_force_and_grip_sensors_on_their_own_bus(robot):
 
 # ============================================================================ timing
 def test_per_tick_cost_with_three_drives(robot):
-    """_write + _read with 3 CiA 402 drives in lockstep (measured on this VM: p50 ~360 µs
-    wall, of which ~170 µs the emulator thread's work; ~140 µs of the master thread's CPU,
-    most of it python-can's virtual bus deep-copying each frame)."""
+    """_write + _read with 3 CiA 402 drives in lockstep. Measured on this 2-core VM, quiet:
+    wall p50 177–185 µs, p99 ~310 µs (the emulator thread's work is ~115 µs of it); the
+    master thread's CPU p50 ~69 µs (write ~40 µs), most of it python-can's virtual bus
+    deep-copying each frame (~9 µs a frame). With other jobs on the machine: wall p50
+    ~360 µs, master CPU ~140 µs."""
     cfg = virtual("rehab3d", "timing")
     with emulate(robot, cfg), CanBackend(robot, cfg, lockstep=True) as be:
         be.read()
