@@ -72,6 +72,9 @@ class Backend(ABC):
     """
 
     plant_runs_between_ticks: bool = True
+    #: the hardware's joint torque limits [N·m] when below the model's `tau_max` (the
+    #: servo then fits the torque into these, keeping the force's direction); None: none
+    torque_limits_nm: np.ndarray | None = None
 
     def __init__(self, robot: Robot) -> None:
         self.robot = robot

@@ -122,6 +122,9 @@ class ServoCore:
         self.config = self.safety.config
         nv = self.robot.nv
         self.tau_max = self.robot.tau_max
+        hw = getattr(backend, "torque_limits_nm", None)  # a backend may be weaker
+        if hw is not None:
+            self.tau_max = np.minimum(self.tau_max, np.asarray(hw, dtype=float))
         self._tau_max_l = self.tau_max.tolist()
         self.field: FieldSet = FieldSet(())
         self._grav = (0.0, 0.0)

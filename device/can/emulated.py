@@ -82,6 +82,7 @@ class EmulatedCanBackend(Backend):
         self.seed = seed
         self.channel = channel or f"can-emu-{robot.name}-{next(_channels)}"
         self.config = emulated_config(robot.name, protocol, self.channel)
+        self.torque_limits_nm = np.array([j.torque_limit_nm for j in self.config.joints])
         self.emulator: Any = None
         self.master: Any = None
         self._cm: Any = None

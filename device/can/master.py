@@ -449,6 +449,8 @@ class CanBackend(Backend):
             raise ValueError("heartbeat_timeout_s must be above heartbeat_period_s and at "
                              f"most 65.535 s, got {heartbeat_timeout_s!r}")
         self.config = config
+        #: the servo fits its torque into these (the config's limits, at most the model's)
+        self.torque_limits_nm = np.array([j.torque_limit_nm for j in config.joints])
         self.lockstep = bool(lockstep)
         self.plant_runs_between_ticks = not self.lockstep
         self.bus_factory = bus_factory or default_bus_factory

@@ -100,3 +100,17 @@ def test_can_stops_reach_the_servo_with_their_status_reason_and_code() -> None:
             drv.set_field(GravityCompensation(device=1.0, arm=1.0))
             drv.keepalive()
             assert drv.step(20).status != "ok"  # no automatic restart of motion
+
+
+def test_the_servo_fits_torques_into_the_hardware_limits() -> None:
+    """The config's joint limits (rehab3d.toml: 60 N·m at theta2, below the model's
+    100 N·m) are what the servo fits into, so the force keeps its direction and the
+    master's own clamp never has to cut one joint alone."""
+    from device.servo import ServoCore
+
+    rob = load_robot("rehab3d")
+    backend = EmulatedCanBackend(rob)
+    core = ServoCore(backend)
+    limits = np.array([j.torque_limit_nm for j in backend.config.joints])
+    assert np.array_equal(core.tau_max, np.minimum(rob.tau_max, limits))
+    assert core.tau_max[1] < rob.tau_max[1]
