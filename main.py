@@ -187,7 +187,8 @@ def run_headless(args: argparse.Namespace, announce: str) -> int:
     print(announce)
     n = len(result["trials"])
     stops = [e for e in result["events"] if e["type"] in ("protective_stop", "estop", "fault")]
-    print(f"  {result['game']} level {result['level']} on {result['robot']}, patient "
+    where = result["robot"] + ("" if result["device"] == "sim" else f" ({result['device']})")
+    print(f"  {result['game']} level {result['level']} on {where}, patient "
           f"{result['patient']}, assist {result['assist']}, seed {result['seed']}")
     print(f"  simulated {result['sim_time_s']:.1f} s in {result['wall_time_s']:.2f} s "
           f"({result['speedup']}x real time)")
