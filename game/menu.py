@@ -186,8 +186,10 @@ class PinScene(FormScene):
         else:
             self.label(surface, "PIN or password", (x, 232))
             gate = self.app.gate
-            if gate is not None and gate.locked_for_s() > 0:
-                self.error = f"Locked: try again in {gate.locked_for_s():.0f} s."
+            if gate is not None and gate.locked_for_s() > 0:  # the countdown, drawn only
+                self.label(surface, f"Locked: try again in {gate.locked_for_s():.0f} s.",
+                           (40, surface.get_height() - 40), 26, common.BAD)
+                return
         self.draw_status(surface)
 
 

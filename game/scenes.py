@@ -533,8 +533,7 @@ class ResultsScene(Scene):
         stops = [e for e in self.payload.get("events", []) if e["type"] in
                  ("protective_stop", "estop", "fault")]
         if stops:
-            common.text(surface, a, f"robot stops: {len(stops)} — "
-                        f"{stops[0].get('reason', stops[0].get('detail', ''))}",
+            common.text(surface, a, f"robot stops: {len(stops)} — {stops[0]['reason']}",
                         (60, surface.get_height() - 140), 28, common.BAD)
         if self.image is not None:
             surface.blit(self.image, (surface.get_width() - self.image.get_width() - 20, 150))
