@@ -122,9 +122,9 @@ class ServoCore:
         self.config = self.safety.config
         nv = self.robot.nv
         self.tau_max = self.robot.tau_max
-        hw = getattr(backend, "torque_limits_nm", None)  # a backend may be weaker
-        if hw is not None:
-            self.tau_max = np.minimum(self.tau_max, np.asarray(hw, dtype=float))
+        if backend.torque_limits_nm is not None:  # the hardware may be weaker
+            self.tau_max = np.minimum(self.tau_max,
+                                      np.asarray(backend.torque_limits_nm, dtype=float))
         self._tau_max_l = self.tau_max.tolist()
         self.field: FieldSet = FieldSet(())
         self._grav = (0.0, 0.0)
@@ -308,6 +308,12 @@ class ServoCore:
             v=np.array(self.v, dtype=float), tau=np.array(self.tau, dtype=float),
             status=s.status.label, reason=s.reason.text, holding=self.holding,
             field_gain=self.gain, events=tuple(s.events))
+
+
+def frame_ticks(k: int) -> int:
+    """Servo ticks (1 kHz) in 60 Hz frame `k`: 16 or 17, so that 60 frames make exactly
+    1000 ticks — how a lockstep session advances the device per frame."""
+    return round((k + 1) * 1000 / 60) - round(k * 1000 / 60)
 
 
 class LockstepDriver:

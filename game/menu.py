@@ -25,6 +25,7 @@ import pygame
 import pygame_gui
 from pygame_gui.elements import UIDropDownMenu, UISelectionList, UITextEntryLine
 
+from device.servo import frame_ticks
 from game.render import common
 from game.scenes import Scene, Transition
 from game.tasks import TITLES
@@ -578,8 +579,8 @@ class CalibrationScene(FormScene):
             self.driver.set_human(self.mouse_input())
         self.driver.keepalive()
         step = getattr(self.driver, "step", None)
-        ticks = round((self.frame_k + 1) * 1000 / 60) - round(self.frame_k * 1000 / 60)
-        self.hand = step(ticks) if step is not None else self.driver.read()
+        self.hand = (step(frame_ticks(self.frame_k)) if step is not None
+                     else self.driver.read())
         self.frame_k += 1
         self.cal.update(self.hand.t, np.array(self.hand.position), np.array(self.hand.q))
         if self.cal.done:

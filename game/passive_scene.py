@@ -37,6 +37,7 @@ from typing import Any
 import numpy as np
 import pygame
 
+from device.servo import frame_ticks
 from game.mapping import ScreenView
 from game.render import common
 from game.scenes import MAX_CATCH_UP_FRAMES, Scene, Transition
@@ -158,17 +159,12 @@ class PassiveScene(Scene):
         self.button("end", "End [Esc]", pygame.Rect(w - 490, h - 70, 230, 56))
 
     # ------------------------------------------------------------------------ logic
-    def _ticks(self) -> int:
-        """Servo ticks in this frame: 16 or 17 so that 60 frames make exactly 1000 ticks."""
-        k = self._frame
-        return round((k + 1) * 1000 / 60) - round(k * 1000 / 60)
-
     def frame(self) -> None:
         """One 60 Hz frame of the exercise (nothing once it has ended)."""
         run = self.run
         if run is None or run.done:
             return
-        run.step(self._ticks())
+        run.step(frame_ticks(self._frame))
         self._frame += 1
         self.device = run.hand
         (self.approach_trail if run.approaching else self.trail).append(

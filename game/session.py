@@ -22,6 +22,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from device.backend import HumanInput
+from device.servo import frame_ticks
 from device.state import HandState
 from game.tasks import TASKS, make_task
 from game.tasks.base import FRAME_S, Task, TaskEvent
@@ -80,11 +81,6 @@ class TaskSession:
         self.mode = check_mode(mode)
         self._req_key = None
 
-    def _ticks(self) -> int:
-        """Servo ticks in this frame: 16 or 17 so that 60 frames make exactly 1000 ticks."""
-        k = self._frame
-        return round((k + 1) * 1000 / 60) - round(k * 1000 / 60)
-
     def frame(self, human: HumanInput | None = None) -> list[TaskEvent]:
         """One 60 Hz frame. `human` overrides the virtual patient (mouse intent)."""
         task, drv = self.task, self.driver
@@ -107,7 +103,7 @@ class TaskSession:
             drv.set_human(human)
         drv.keepalive()
         step = getattr(drv, "step", None)
-        self.hand = step(self._ticks()) if step is not None else drv.read()
+        self.hand = step(frame_ticks(self._frame)) if step is not None else drv.read()
         self._frame += 1
         self._collect_stops(self.hand)
         return task.update(FRAME_S, self.hand)

@@ -367,7 +367,7 @@ def run_headless_calibration(robot: str, patient: str, seed: int = 0,
     Deterministic for a given seed."""
     from device.fields import GravityCompensation
     from device.robots import load_robot
-    from device.servo import LockstepDriver
+    from device.servo import LockstepDriver, frame_ticks
     from device.sim import SimBackend
     from therapy.virtual_patient import VirtualPatient, preset
     from therapy.workspace import default_workspace
@@ -394,7 +394,7 @@ def run_headless_calibration(robot: str, patient: str, seed: int = 0,
             goal = goal_for(d, ws, 0.5 * float(ws.size[axis]))  # the nominal box's face
             drv.set_human(vp.act(state, goal))
             drv.keepalive()
-            state = drv.step(round((k + 1) * 1000 / 60) - round(k * 1000 / 60))
+            state = drv.step(frame_ticks(k))
             cal.update(state.t, state.position, state.q)
     if not cal.done:  # unreachable with a finite timeout; keep the result well-defined
         raise RuntimeError("headless calibration did not finish")

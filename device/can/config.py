@@ -238,6 +238,11 @@ class HardwareConfig:
                 return b
         raise KeyError(f"no bus {name!r}; buses: {', '.join(b.name for b in self.buses)}")
 
+    @property
+    def torque_limits_nm(self) -> tuple[float, ...]:
+        """Every joint's torque limit [N·m], in joint order."""
+        return tuple(j.torque_limit_nm for j in self.joints)
+
     def joints_on(self, bus_name: str) -> tuple[JointConfig, ...]:
         """The joints on bus `bus_name`, in joint order."""
         return tuple(j for j in self.joints if j.bus == bus_name)

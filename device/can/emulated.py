@@ -82,7 +82,7 @@ class EmulatedCanBackend(Backend):
         self.seed = seed
         self.channel = channel or f"can-emu-{robot.name}-{next(_channels)}"
         self.config = emulated_config(robot.name, protocol, self.channel)
-        self.torque_limits_nm = np.array([j.torque_limit_nm for j in self.config.joints])
+        self.torque_limits_nm = np.array(self.config.torque_limits_nm)
         self.emulator: Any = None
         self.master: Any = None
         self._cm: Any = None
@@ -93,11 +93,9 @@ class EmulatedCanBackend(Backend):
         """The plant's grip full scale [N] (its default before the emulator runs)."""
         if self.emulator is not None:
             return float(self.emulator.backend.grip_full_scale_n)
-        import inspect
+        from device.sim.simulator import GRIP_FULL_SCALE_N
 
-        from device.sim import SimBackend
-
-        return float(inspect.signature(SimBackend).parameters["grip_full_scale_n"].default)
+        return GRIP_FULL_SCALE_N
 
     def _open(self) -> None:
         from device.can.emulator import run_emulator

@@ -139,6 +139,7 @@ import can
 import numpy as np
 
 from device.backend import BackendError, HumanInput
+from device.can.mit import REPLY_CAN_ID
 from device.robots.base import Robot
 from device.sim.simulator import SimBackend
 
@@ -151,7 +152,7 @@ __all__ = [
 EDS_PATH = Path(__file__).resolve().parents[2] / "assets" / "can" / "emulated_cia402.eds"
 PROTOCOLS = ("cia402", "ak_mit")
 #: CAN id the AK motors reply on (the firmware's CAN_MASTER, default 0).
-MIT_MASTER_ID = 0x000
+MIT_MASTER_ID = REPLY_CAN_ID
 #: The ak_mit plant step happens at the latest this many dt_s after the step's first command.
 MIT_STEP_TIMEOUT_DT = 5.0
 #: Longest the thread sleeps in recv before re-checking its stop flag [s].

@@ -197,7 +197,7 @@ _TPDO2 = struct.Struct("<i")      # velocity actual [inc/s]
 _EMCY = struct.Struct("<HB")      # code, error register (+ 5 vendor bytes)
 _INT16_MAX = 32767
 #: CAN id the AK motors reply on (the firmware's CAN_MASTER id, 0 by default)
-AK_REPLY_ID = 0x000
+AK_REPLY_ID = mit.REPLY_CAN_ID
 _AK_KEY = 0x10000                 # pending-set key of an AK reply: _AK_KEY | motor id
 _TWO_PI = 2.0 * math.pi
 
@@ -450,7 +450,7 @@ class CanBackend(Backend):
                              f"most 65.535 s, got {heartbeat_timeout_s!r}")
         self.config = config
         #: the servo fits its torque into these (the config's limits, at most the model's)
-        self.torque_limits_nm = np.array([j.torque_limit_nm for j in config.joints])
+        self.torque_limits_nm = np.array(config.torque_limits_nm)
         self.lockstep = bool(lockstep)
         self.plant_runs_between_ticks = not self.lockstep
         self.bus_factory = bus_factory or default_bus_factory

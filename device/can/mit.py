@@ -37,6 +37,8 @@ from typing import Literal, NamedTuple
 #: Payload lengths [bytes].
 COMMAND_LENGTH = 8
 REPLY_LENGTH = 6
+#: CAN id the motors reply on (the firmware's CAN_MASTER, 0 by default)
+REPLY_CAN_ID = 0x000
 
 #: Field widths [bits].
 P_BITS = 16

@@ -28,6 +28,9 @@ import pinocchio as pin
 from device.backend import Backend, BackendError, HumanInput, Sensors
 from device.robots.base import Robot
 
+#: grip sensor full scale [N]: the grip reading 1.0
+GRIP_FULL_SCALE_N = 200.0
+
 
 class SimBackend(Backend):
     """Simulated robot for the servo loop. `_write` applies the torque for one step `dt_s`;
@@ -41,7 +44,7 @@ class SimBackend(Backend):
                  hard_stop_hz: float = 10.0, hard_stop_zeta: float = 0.3,
                  brake_hz: float = 15.0, brake_zeta: float = 1.0,
                  brake_holding_nm: np.ndarray | None = None, coulomb_v_eps: float = 0.01,
-                 force_noise_n: float = 0.05, grip_full_scale_n: float = 200.0,
+                 force_noise_n: float = 0.05, grip_full_scale_n: float = GRIP_FULL_SCALE_N,
                  gravity: bool = True) -> None:
         super().__init__(robot)
         if not (dt_s > 0 and math.isfinite(dt_s)) or substeps < 1:

@@ -23,7 +23,7 @@ from device.fields import (
 )
 from device.robots import load_robot
 from device.robots.base import Robot
-from device.servo import LockstepDriver
+from device.servo import LockstepDriver, frame_ticks
 from device.sim import SimBackend
 from device.state import HandState
 from therapy.aan import (
@@ -53,11 +53,6 @@ def robot() -> Robot:
 @pytest.fixture(scope="module")
 def ws(robot: Robot) -> Workspace:
     return default_workspace(robot)
-
-
-def frame_ticks(k: int) -> int:
-    """Servo ticks of frame k: 16 or 17, 60 frames = 1000 ticks (as `TaskSession`)."""
-    return round((k + 1) * 1000 / 60) - round(k * 1000 / 60)
 
 
 def gaussian_basis(x: np.ndarray, centres: np.ndarray, sigma: np.ndarray) -> np.ndarray:
