@@ -112,7 +112,7 @@ def _build_core(spec: ServoSpec):
     elif spec.backend == "can-emu":  # both ends of the virtual bus live in this process
         from device.can.emulated import EmulatedCanBackend
 
-        backend = EmulatedCanBackend(robot, "cia402", seed=spec.seed)
+        backend = EmulatedCanBackend(robot, seed=spec.seed)
     elif spec.backend == "can":
         from device.can.config import load_config
         from device.can.master import CanBackend

@@ -224,7 +224,7 @@ def run_headless_session(game: str, robot: str = "rehab3d", patient: str = "mode
     elif device == "can-emu":  # refuses a robot whose drives are on several buses
         from device.can.emulated import EmulatedCanBackend
 
-        backend = EmulatedCanBackend(rob, "cia402", seed=seed)
+        backend = EmulatedCanBackend(rob, seed=seed)
     else:
         raise ValueError(f"unknown device {device!r}; valid devices: sim, can-emu")
     nominal = default_workspace(rob)

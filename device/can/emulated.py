@@ -1,21 +1,18 @@
 """The CAN backend against the drive emulator in one process (`--device can-emu`).
 
 `EmulatedCanBackend` is a `device.backend.Backend` that, on `open`, starts the emulated
-drives of the robot (`device.can.emulator.run_emulator`) on a fresh python-can `virtual`
-channel and opens the real master (`device.can.master.CanBackend`, lockstep: the drives
-step the Pinocchio plant on each SYNC the master sends) on the same channel; `close`
-brakes through the master and then stops the emulator. Every joint command and every
-joint reading crosses the virtual bus as CiA 402 PDOs or MIT-mode frames.
-
-What does not cross the bus: the emulator emulates drives, not the handle's force sensor
-or the grip sensor, so those two readings are taken from the emulated plant after the
-master's reading of the same tick (the emulator thread is idle then: it steps only on
-SYNC). The simulated patient's hand (`set_human`) goes to the plant, as with `SimBackend`.
+drives and sensor nodes of the robot (`device.can.emulator.run_emulator`) on fresh
+python-can `virtual` channels, one per bus of the robot's configuration, and opens the
+real master (`device.can.master.CanBackend`, lockstep: the plant steps once per servo
+tick, when every drive bus has had its SYNC, or, for AK motors, when every motor has
+had its command) on the same channels; `close` brakes through the master and then stops
+the emulator. Every joint command, every joint reading and the force and grip readings
+cross the virtual buses, as CiA 402 PDOs, MIT-mode frames and the sensors' TPDOs. The
+simulated patient's hand (`set_human`) goes to the plant, as with `SimBackend`.
 
 The configuration is the robot's shipped one (`assets/can/<robot>.toml`, or
-`<robot>_ak.toml` for MIT mode) with its drive bus moved onto the virtual channel; a
-configuration whose drives sit on more than one bus is refused, because one emulator
-serves one bus (one plant for all joints).
+`<robot>_ak.toml` for MIT mode) with each bus moved onto its own virtual channel
+(``<channel>-<bus name>``); all its joints must use `protocol`.
 """
 
 from __future__ import annotations
@@ -31,69 +28,82 @@ from device.backend import Backend, HumanInput, Sensors
 from device.robots.base import Robot
 
 PROTOCOLS = ("cia402", "ak_mit")
+_SUFFIX = {"cia402": "cia402", "ak_mit": "ak"}
 _channels = itertools.count()
 
 
-def emulated_config_path(robot: str, protocol: str) -> Path:
-    """The shipped hardware description the emulated run uses."""
-    from device.can.config import default_config_path
+def emulated_config_path(robot: str, protocol: str | None = None) -> Path:
+    """The shipped hardware description the emulated run uses: `<robot>.toml` (None: its
+    protocol, whichever it is), or the variant `<robot>_ak.toml` / `<robot>_cia402.toml`
+    when `<robot>.toml` uses another protocol."""
+    from device.can.config import default_config_path, load_config
 
-    if protocol not in PROTOCOLS:
+    if protocol is not None and protocol not in PROTOCOLS:
         raise ValueError(f"unknown CAN protocol {protocol!r}; valid: {', '.join(PROTOCOLS)}")
-    path = default_config_path(robot)
-    if protocol == "ak_mit":
-        path = path.with_name(f"{robot}_ak.toml")
-    if not path.is_file():
-        raise ValueError(f"no shipped {protocol} configuration for {robot!r} ({path.name})")
-    return path
+    base = default_config_path(robot)
+    if protocol is None:
+        return base
+    tried = (base, base.with_name(f"{robot}_{_SUFFIX[protocol]}.toml"))
+    for path in tried:
+        if path.is_file() and {j.protocol for j in load_config(path).joints} == {protocol}:
+            return path
+    raise ValueError(f"no shipped {protocol} configuration for {robot!r} (looked for "
+                     f"{' and '.join(p.name for p in tried)})")
 
 
-def emulated_config(robot: str, protocol: str, channel: str) -> Any:
-    """The shipped configuration of `robot` with its one drive bus on the virtual
-    `channel` and without the sensor nodes (read from the plant, see the module
-    docstring)."""
+def emulated_config(robot: str, protocol: str | None, channel: str) -> Any:
+    """The shipped configuration of `robot` with each of its buses on the virtual channel
+    ``f"{channel}-{bus name}"``."""
     from device.can.config import load_config
 
     path = emulated_config_path(robot, protocol)
     cfg = load_config(path)
     protocols = {j.protocol for j in cfg.joints}
-    if protocols != {protocol}:
+    if len(protocols) != 1 or (protocol is not None and protocols != {protocol}):
         raise ValueError(f"{path.name}: joints use {', '.join(sorted(protocols))}, "
-                         f"not only {protocol}")
-    buses = sorted({j.bus for j in cfg.joints})
-    if len(buses) != 1:
-        raise ValueError(f"{path.name}: {robot}'s drives sit on {len(buses)} buses "
-                         f"({', '.join(buses)}); the emulator serves one bus, so "
-                         f"--device can-emu supports robots whose drives share one bus")
-    bus = dataclasses.replace(cfg.bus(buses[0]), interface="virtual", channel=channel)
-    return dataclasses.replace(cfg, buses=(bus,), force_sensor=None, grip_sensor=None)
+                         f"not only {protocol or 'one protocol'}")
+    buses = tuple(dataclasses.replace(b, interface="virtual", channel=f"{channel}-{b.name}")
+                  for b in cfg.buses)
+    return dataclasses.replace(cfg, buses=buses)
+
+
+def emulator_sensors(cfg: Any) -> list[Any]:
+    """The emulated sensor nodes matching `cfg`'s force and grip sensors."""
+    from device.can.emulator import SensorSpec
+
+    return [SensorSpec(s.kind, s.node_id, cfg.bus(s.bus).channel, s.tpdo,
+                       s.scale_n_per_count, s.full_scale_n) for s in cfg.sensors]
 
 
 class EmulatedCanBackend(Backend):
-    """The master and the emulated drives of `robot` on one virtual channel (see the
-    module docstring). `protocol` is "cia402" or "ak_mit"."""
+    """The master and the emulated drives and sensors of `robot` on virtual channels
+    (see the module docstring). `protocol` is "cia402", "ak_mit" or None (the shipped
+    configuration's); `channel` the
+    prefix of the channel names (default: a fresh one)."""
 
     plant_runs_between_ticks = False
 
-    def __init__(self, robot: Robot, protocol: str = "cia402", seed: int = 0,
+    def __init__(self, robot: Robot, protocol: str | None = None, seed: int = 0,
                  channel: str | None = None) -> None:
         super().__init__(robot)
-        self.protocol = protocol
         self.seed = seed
         self.channel = channel or f"can-emu-{robot.name}-{next(_channels)}"
         self.config = emulated_config(robot.name, protocol, self.channel)
+        self.protocol: str = self.config.joints[0].protocol
         self.torque_limits_nm = np.array(self.config.torque_limits_nm)
         self.emulator: Any = None
         self.master: Any = None
         self._cm: Any = None
         self._human: HumanInput | None = None
+        self._human_pending = False
 
     @property
     def grip_full_scale_n(self) -> float:
-        """The plant's grip full scale [N] (its default before the emulator runs)."""
-        if self.emulator is not None:
-            return float(self.emulator.backend.grip_full_scale_n)
-        from device.sim.simulator import GRIP_FULL_SCALE_N
+        """The grip sensor's full scale [N] (the config's; the plant uses the same)."""
+        g = self.config.grip_sensor
+        if g is not None and g.full_scale_n:
+            return float(g.full_scale_n)
+        from device.can.config import GRIP_FULL_SCALE_N
 
         return GRIP_FULL_SCALE_N
 
@@ -102,13 +112,16 @@ class EmulatedCanBackend(Backend):
         from device.can.master import CanBackend, emulator_motor_configs
 
         cfg = self.config
-        self._cm = run_emulator(self.robot.name, self.protocol, self.channel,
+        self._cm = run_emulator(self.robot.name, self.protocol,
+                                [cfg.bus(j.bus).channel for j in cfg.joints],
                                 [j.node_id for j in cfg.joints], seed=self.seed,
-                                config=emulator_motor_configs(cfg))
+                                config=emulator_motor_configs(cfg),
+                                sensors=emulator_sensors(cfg))
         self.emulator = self._cm.__enter__()
         try:
             if self._human is not None:
                 self.emulator.set_human(self._human)
+                self._human_pending = False
             self.master = CanBackend(self.robot, cfg, lockstep=True)
             self.master.open()
         except BaseException:
@@ -129,15 +142,19 @@ class EmulatedCanBackend(Backend):
             self._stop_emulator()
 
     def _read(self) -> Sensors:
-        s = self.master.read()
-        plant = self.emulator.backend.read()  # idle between SYNCs: the force and grip
-        return Sensors(s.q, s.v, np.array(plant.force_n), float(plant.grip),
-                       float(plant.grip_force_n), s.hard_stop)
+        return self.master.read()
 
     def _write(self, tau: np.ndarray, brake: bool) -> None:
+        if self._human_pending and self.emulator is not None:
+            # the emulator is idle here (the previous step's frames are all in), so the
+            # hand applies from the coming step on, as `SimBackend.set_human` does
+            self._human_pending = False
+            self.emulator.set_human(self._human)
         self.master.write(tau, brake)
 
     def set_human(self, human: HumanInput) -> None:
+        """The simulated hand, handed to the plant at the next `write`: set now, it would
+        race the plant step of the SYNC the last `write` sent (the emulator thread may be
+        in it), and a lockstep run would depend on thread timing."""
         self._human = human
-        if self.emulator is not None:
-            self.emulator.set_human(human)
+        self._human_pending = True

@@ -26,13 +26,33 @@ says so; wall-clock time drives only the protocol timers (heartbeats, timeouts).
   every CiA 402 state, so the statusword is always visible. Asynchronous RPDOs (254/255)
   apply on reception; asynchronous TPDOs (254/255) are sent when their values change
   (checked at each SYNC, state change and timer poll), at most once per inhibit time,
-  and on their event timer.
-- `ak_mit`: there is no SYNC. The plant is stepped once every motor has received a
-  command frame since the last step, or when 5 × `dt_s` (wall clock) have passed since
-  the first command of the step; the torque of each motor is the law evaluated at the
-  state before the step and held over it (zero-order hold). After the step every motor
-  sends one 6-byte reply per command received since the last step (state after the
-  step), as the firmware answers each command.
+  and on their event timer. With drives on several channels, (2) waits until every one
+  of those channels has had its SYNC (each channel's RPDOs apply at its own SYNC), and
+  (3) follows the step on every channel.
+- `ak_mit`: there is no SYNC. The plant is stepped once every motor (on whichever
+  channel) has received a command frame since the last step; the torque of each motor
+  is the law evaluated at the state before the step and held over it (zero-order hold).
+  After the step every motor sends one 6-byte reply per command received since the
+  last step (state after the step), as the firmware answers each command.
+- A step still waiting `STEP_TIMEOUT_S` (0.5 s wall clock) after its first SYNC or
+  command happens without the channels or motors that stay silent (for a master that
+  drives only some of them).
+
+**Channels.** `channel` is one python-can virtual channel for every drive, or one per
+joint (a robot whose drives sit on several buses). The emulator's buses share one
+receive queue, so one thread serves all channels in the order frames were sent
+(`_open_buses`); a node answers on its own channel and NMT, SYNC and heartbeats act on
+the nodes of the channel they arrive on. Node ids are distinct across channels. AK
+channels carry only AK motors (their replies use CAN id 0, CANopen's NMT).
+
+**Sensor nodes** (`SensorSpec`, `SensorNode`): the handle's 3-axis force sensor and the
+grip sensor as CANopen devices on a CANopen channel (with drives or alone): boot-up, NMT
+slave, one pre-mapped synchronous TPDO of INT16 counts (the plant's reading after the
+latest step ÷ the scale, rounded, saturating at ±32767 and counted) on each SYNC while
+OPERATIONAL, a minimal SDO server (0x1000 = 0x194, CiA 404; 0x1001; 0x1018:1). A SYNC on
+a sensor-only channel while a step waits for another channel's SYNC is answered after
+that step; otherwise with the latest step's state (the master sends the drive buses'
+SYNCs first, so its sensors sample the state its drives just reported).
 
 **CiA 402 drive** (node id 1..127): NMT slave (0x000: start 0x01, stop 0x02, pre-op
 0x80, reset node 0x81, reset communication 0x82; boot-up 0x700+id [0x00] at start and
@@ -145,7 +165,7 @@ from device.sim.simulator import SimBackend
 
 __all__ = [
     "EDS_PATH", "MIT_MASTER_ID", "PROTOCOLS", "Emulator", "EmulatedPlant", "EmulatorStats",
-    "MotorConfig", "motor_configs", "run_emulator",
+    "MotorConfig", "SensorNode", "SensorSpec", "motor_configs", "run_emulator",
 ]
 
 #: The EDS describing (and defining) the emulated CiA 402 drive's object dictionary.
@@ -153,8 +173,13 @@ EDS_PATH = Path(__file__).resolve().parents[2] / "assets" / "can" / "emulated_ci
 PROTOCOLS = ("cia402", "ak_mit")
 #: CAN id the AK motors reply on (the firmware's CAN_MASTER, default 0).
 MIT_MASTER_ID = REPLY_CAN_ID
-#: The ak_mit plant step happens at the latest this many dt_s after the step's first command.
-MIT_STEP_TIMEOUT_DT = 5.0
+#: Wall time [s] after a step's first SYNC (several channels) or first AK command after
+#: which the plant steps without the channels or motors still missing. Only a master that
+#: leaves some out needs it; for one that was merely descheduled between its frames, an
+#: early step would silently run the plant one step ahead of it, so this is 3 × the
+#: longest stall measured on a loaded 2-core machine (146 ms) and above the master's
+#: lockstep feedback wait (0.2 s), which stops on a channel that is really gone.
+STEP_TIMEOUT_S = 0.5
 #: Longest the thread sleeps in recv before re-checking its stop flag [s].
 _IDLE_S = 0.02
 #: Most frames handled in a row before the timers run.
@@ -587,6 +612,8 @@ class Cia402Drive:
         self.node_id = node_id
         self.joint = joint
         self.cfg = cfg
+        #: index of the emulator channel the drive sits on (set by the Emulator)
+        self.port = 0
         self.od = _dictionary(str(EDS_PATH), node_id)
         self.values: dict[tuple[int, int], Any] = {}
         self.nmt = NMT_BOOT
@@ -730,7 +757,7 @@ class Cia402Drive:
         self.nmt = NMT_PREOP
         if self.state == NOT_READY:
             self.state = SWITCH_ON_DISABLED  # transition 1, automatic
-        self.emu.send(0x700 + self.node_id, b"\x00")
+        self.emu.send(0x700 + self.node_id, b"\x00", self.port)
         period = self.values[(0x1017, 0)] / 1000.0
         self._hb_next = now + period if period > 0 else math.inf
         self.emu.wake_at(self._hb_next)
@@ -895,7 +922,7 @@ class Cia402Drive:
             return
         reg = self.values[(0x1001, 0)] if code != EMCY_RESET else 0
         self.emu.send(self.values[(0x1014, 0)] & 0x7FF,
-                      struct.pack("<HB5s", code, reg, bytes(5)))
+                      struct.pack("<HB5s", code, reg, bytes(5)), self.port)
         self.emu.stats.emcy_sent += 1
 
     # ------------------------------------------------------------- heartbeat
@@ -928,7 +955,7 @@ class Cia402Drive:
         if self.state == FAULT_REACTION_ACTIVE:
             self.state = FAULT                                                  # 14
         if self._hb_next <= now:
-            self.emu.send(0x700 + self.node_id, bytes((self.nmt,)))
+            self.emu.send(0x700 + self.node_id, bytes((self.nmt,)), self.port)
             period = self.values[(0x1017, 0)] / 1000.0
             self._hb_next = (self._hb_next + period if self._hb_next + period > now
                              else now + period)
@@ -1046,7 +1073,7 @@ class Cia402Drive:
         return nxt
 
     def _send_tpdo(self, p: _Pdo, data: bytes, now: float) -> None:
-        self.emu.send(self._pdo_cob(p), data)
+        self.emu.send(self._pdo_cob(p), data, self.port)
         p.last_data = data
         p.last_tx = now
 
@@ -1077,7 +1104,7 @@ class Cia402Drive:
         self.tx_async(self._now())
 
     def _sdo_send(self, payload: bytes) -> None:
-        self.emu.send(0x580 + self.node_id, payload.ljust(8, b"\x00"))
+        self.emu.send(0x580 + self.node_id, payload.ljust(8, b"\x00"), self.port)
 
     def _sdo_abort(self, index: int, sub: int, code: int) -> None:
         self.emu.stats.sdo_aborts += 1
@@ -1321,6 +1348,7 @@ class AkMitMotor:
         self.node_id = node_id
         self.joint = joint
         self.cfg = cfg
+        self.port = 0
         self.limits = mit.AK_MODELS[cfg.ak_model]
         self.motor_mode = False
         self.p_des = self.v_des = self.kp = self.kd = self.t_ff = 0.0
@@ -1411,7 +1439,8 @@ class AkMitMotor:
 
     def _reply(self) -> None:
         self.emu.send(MIT_MASTER_ID, self._mit.pack_reply(
-            self.node_id, self.position(), self.velocity(), self.tau_m, self.limits))
+            self.node_id, self.position(), self.velocity(), self.tau_m, self.limits),
+            self.port)
 
     def power_cut(self) -> None:
         self.motor_mode = False
@@ -1420,18 +1449,193 @@ class AkMitMotor:
         self.tau_m = 0.0
 
 
+# ================================================================ sensor nodes
+#: CiA 301 device type of the emulated sensors: CiA 404 (measuring devices).
+SENSOR_DEVICE_TYPE = 0x00000194
+SENSOR_KINDS = {"force": 3, "grip": 1}
+_INT16 = (-0x8000, 0x7FFF)
+
+
+@dataclass(frozen=True)
+class SensorSpec:
+    """An emulated CANopen sensor node: the handle's force sensor ("force", 3 axes, the
+    plant's interaction force [N] in the base frame) or the grip sensor ("grip", 1 axis,
+    the plant's grip force [N]). It sends ``round(value / scale)`` as INT16 (saturating)
+    per axis in TPDO `tpdo` (1..4, COB-ID 0x180 + 0x100·(tpdo − 1) + node id) on every
+    SYNC while OPERATIONAL. `channel`: the virtual channel it sits on (None: the first
+    drive's). `scale_n_per_count` has one entry per axis, or one for all;
+    `full_scale_n` (grip) is the plant's grip full scale."""
+
+    kind: str
+    node_id: int
+    channel: str | None = None
+    tpdo: int = 1
+    scale_n_per_count: tuple[float, ...] = (0.01,)
+    full_scale_n: float | None = None
+
+    def __post_init__(self) -> None:
+        if self.kind not in SENSOR_KINDS:
+            raise ValueError(f"sensor kind must be one of {', '.join(SENSOR_KINDS)}, "
+                             f"got {self.kind!r}")
+        if not (isinstance(self.node_id, int) and 1 <= self.node_id <= 127):
+            raise ValueError(f"{self.kind} sensor node id must be in 1..127, "
+                             f"got {self.node_id!r}")
+        if self.tpdo not in (1, 2, 3, 4):
+            raise ValueError(f"{self.kind} sensor tpdo must be 1..4, got {self.tpdo!r}")
+        scale = tuple(float(k) for k in self.scale_n_per_count)
+        axes = SENSOR_KINDS[self.kind]
+        if len(scale) == 1:
+            scale = scale * axes
+        if len(scale) != axes or not all(math.isfinite(k) and k > 0 for k in scale):
+            raise ValueError(f"{self.kind} sensor scale_n_per_count needs 1 or {axes} "
+                             f"finite values > 0, got {self.scale_n_per_count!r}")
+        object.__setattr__(self, "scale_n_per_count", scale)
+        if self.full_scale_n is not None and not (
+                math.isfinite(self.full_scale_n) and self.full_scale_n > 0):
+            raise ValueError(f"{self.kind} sensor full_scale_n must be finite and > 0, "
+                             f"got {self.full_scale_n!r}")
+
+    @property
+    def cob_id(self) -> int:
+        return 0x180 + 0x100 * (self.tpdo - 1) + self.node_id
+
+
+class SensorNode:
+    """One emulated CANopen sensor (see `SensorSpec`): NMT slave with boot-up, one
+    pre-mapped synchronous TPDO (transmission type 1), and an SDO server answering
+    expedited uploads of 0x1000 device type, 0x1001 error register and 0x1018 identity
+    (sub 0..1); every other object is aborted (0x06020000, or 0x06010002 for a download
+    to one of those), any other SDO command with 0x05040001. No heartbeat, no EMCY."""
+
+    def __init__(self, emu: Emulator, spec: SensorSpec, port: int) -> None:
+        self.emu = emu
+        self.spec = spec
+        self.node_id = spec.node_id
+        self.port = port
+        self.nmt = NMT_BOOT
+        self._pack = struct.Struct(f"<{SENSOR_KINDS[spec.kind]}h").pack
+        self._od = {(0x1000, 0): SENSOR_DEVICE_TYPE, (0x1001, 0): 0, (0x1018, 0): 1,
+                    (0x1018, 1): 0}
+        self.saturated = 0
+
+    def boot(self) -> None:
+        self.nmt = NMT_PREOP
+        self.emu.send(0x700 + self.node_id, b"\x00", self.port)
+
+    def on_nmt(self, command: int) -> None:
+        if command == NMT_START:
+            self.nmt = NMT_OPERATIONAL
+        elif command == NMT_STOP:
+            self.nmt = NMT_STOPPED
+        elif command == NMT_ENTER_PREOP:
+            self.nmt = NMT_PREOP
+        elif command in (NMT_RESET_NODE, NMT_RESET_COMM):
+            self.boot()
+
+    def values(self) -> tuple[float, ...]:
+        r = self.emu.reading()
+        if self.spec.kind == "force":
+            return tuple(float(f) for f in r.force_n)
+        return (float(r.grip_force_n),)
+
+    def sync_transmit(self) -> None:
+        if self.nmt != NMT_OPERATIONAL:
+            return
+        counts = []
+        for value, k in zip(self.values(), self.spec.scale_n_per_count, strict=True):
+            c = round(value / k) if math.isfinite(value) else 0
+            if not _INT16[0] <= c <= _INT16[1]:
+                self.saturated += 1
+                c = max(_INT16[0], min(_INT16[1], c))
+            counts.append(c)
+        self.emu.send(self.spec.cob_id, self._pack(*counts), self.port)
+
+    def on_sdo(self, data: bytes) -> None:
+        if self.nmt not in (NMT_PREOP, NMT_OPERATIONAL):
+            self.emu.stats.ignored_frames += 1
+            return
+        if len(data) != 8:
+            self.emu.stats.bad("sdo length")
+            return
+        cmd, index, sub = data[0], int.from_bytes(data[1:3], "little"), data[3]
+        ccs = cmd >> 5
+        known = (index, sub) in self._od
+        if ccs == 2:  # initiate upload
+            if known:
+                value = self._od[(index, sub)]
+                width = 1 if index == 0x1001 or (index, sub) == (0x1018, 0) else 4
+                reply = bytes((0x43 | ((4 - width) << 2),)) + data[1:4]
+                reply += value.to_bytes(width, "little")
+                self.emu.send(0x580 + self.node_id, reply.ljust(8, b"\x00"), self.port)
+                return
+            code = ABORT_NO_OBJECT
+        elif ccs == 1:  # initiate download
+            code = ABORT_READ_ONLY if known else ABORT_NO_OBJECT
+        else:
+            code = ABORT_COMMAND
+        self.emu.stats.sdo_aborts += 1
+        self.emu.send(0x580 + self.node_id, bytes((0x80,)) + data[1:4]
+                      + code.to_bytes(4, "little"), self.port)
+
+
 # ======================================================================= emulator
+@dataclass
+class _Port:
+    """One virtual channel of an emulator: its bus, its nodes and its CAN-id routes."""
+
+    index: int
+    channel: str
+    bus: Any = None
+    drives: list[Any] = field(default_factory=list)
+    sensors: list[SensorNode] = field(default_factory=list)
+    routes: dict[int, Callable[[bytes], None]] = field(default_factory=dict)
+    #: SYNC received for the coming plant step (multi-channel lockstep, CiA 402)
+    synced: bool = False
+    #: nodes whose SYNC transmission waits for that step
+    deferred: list[Any] = field(default_factory=list)
+
+
+def _open_buses(channels: Sequence[str]) -> list[can.BusABC]:
+    """One python-can virtual bus per channel, all receiving into ONE queue, so that one
+    thread waits on every channel at once and handles frames in the order they were
+    sent; each received frame's `channel` names its channel (the virtual bus sets it).
+    python-can has no public multi-channel receive; this re-points the extra buses'
+    receive queues (`VirtualBus.queue`, registered in `virtual.channels`) at the first
+    bus's, checked against the attributes python-can 4.x has."""
+    from can.interfaces import virtual
+
+    buses = [virtual.VirtualBus(channel=c, receive_own_messages=False) for c in channels]
+    if len(buses) > 1:
+        shared = buses[0].queue
+        with virtual.channels_lock:
+            for b in buses[1:]:
+                members = getattr(b, "channel", None)
+                if not isinstance(members, list) or b.queue not in members:
+                    for bus in buses:
+                        bus.shutdown()
+                    raise RuntimeError(f"python-can {can.__version__}: VirtualBus has no "
+                                       f"channel queue list; the multi-channel emulator "
+                                       f"needs python-can 4.x's virtual interface")
+                members.remove(b.queue)
+                b.queue = shared
+                members.append(shared)
+    return buses
+
+
 class Emulator:
-    """The emulated drives of one robot on one virtual channel, served by one thread.
-    Built and started by `run_emulator`. Attributes: `robot`, `protocol`, `channel`,
-    `node_ids`, `dt_s`, `backend` (the plant, an `EmulatedPlant`), `drives` ({node_id:
-    Cia402Drive or AkMitMotor}, for inspection), `motor_configs`, `stats`, `powered`,
-    `alive`, `error`. Methods (thread-safe): `set_human`, `inject_emcy`, `power_cut`,
+    """The emulated drives (and sensor nodes) of one robot on one or more virtual
+    channels, served by one thread. Built and started by `run_emulator`. Attributes:
+    `robot`, `protocol`, `channel` (the first drive's channel), `channels` (every channel,
+    drives' first), `node_ids` (the drives'), `dt_s`, `backend` (the plant, an
+    `EmulatedPlant`), `drives` ({node_id: Cia402Drive or AkMitMotor}, for inspection),
+    `sensors` ({node_id: SensorNode}), `motor_configs`, `stats`, `powered`, `alive`,
+    `error`. Methods (thread-safe): `set_human`, `inject_emcy`, `power_cut`,
     `power_restore`, `stop`, `paused` (a context holding the thread)."""
 
-    def __init__(self, robot: str | Robot, protocol: str, channel: str,
+    def __init__(self, robot: str | Robot, protocol: str, channel: str | Sequence[str],
                  node_ids: Sequence[int] | None = None, *, seed: int = 0,
-                 dt_s: float = 1e-3, config: Any = None) -> None:
+                 dt_s: float = 1e-3, config: Any = None,
+                 sensors: Sequence[SensorSpec] = ()) -> None:
         if protocol not in PROTOCOLS:
             raise ValueError(f"unknown protocol {protocol!r}; known: {', '.join(PROTOCOLS)}")
         if isinstance(robot, str):
@@ -1442,31 +1646,68 @@ class Emulator:
         ids = list(range(1, n + 1)) if node_ids is None else [int(i) for i in node_ids]
         if len(ids) != n:
             raise ValueError(f"{robot.spec.name} has {n} joints; got {len(ids)} node ids")
-        if len(set(ids)) != n or not all(1 <= i <= 127 for i in ids):
-            raise ValueError(f"node ids must be distinct and in 1..127, got {ids}")
+        sensors = tuple(sensors)
+        all_ids = ids + [s.node_id for s in sensors]
+        if len(set(all_ids)) != len(all_ids) or not all(1 <= i <= 127 for i in all_ids):
+            raise ValueError(f"node ids (drives and sensors) must be distinct and in "
+                             f"1..127, got {all_ids}")
+        if isinstance(channel, str):
+            joint_channels = [channel] * n
+        else:
+            joint_channels = [str(c) for c in channel]
+            if len(joint_channels) != n:
+                raise ValueError(f"{robot.spec.name} has {n} joints; got "
+                                 f"{len(joint_channels)} channels (one per joint, or one)")
+        names = list(dict.fromkeys(joint_channels))
+        sensor_channels = [s.channel or joint_channels[0] for s in sensors]
+        for s, c in zip(sensors, sensor_channels, strict=True):
+            if protocol == "ak_mit" and c in joint_channels:
+                raise ValueError(f"{s.kind} sensor node {s.node_id} on channel {c!r}: "
+                                 f"AK motors reply on CAN id 0 (CANopen's NMT), so a "
+                                 f"CANopen sensor cannot share their channel")
+            if c not in names:
+                names.append(c)
         self.robot = robot
         self.protocol = protocol
-        self.channel = channel
+        self.channel = joint_channels[0]
+        self.channels = tuple(names)
         self.node_ids = ids
         self.dt_s = float(dt_s)
         self.motor_configs = motor_configs(robot, config, ids)
-        self.backend = EmulatedPlant(robot, seed=seed, dt_s=dt_s)
+        grip = [s.full_scale_n for s in sensors if s.kind == "grip" and s.full_scale_n]
+        options = {"grip_full_scale_n": grip[0]} if grip else {}
+        self.backend = EmulatedPlant(robot, seed=seed, dt_s=dt_s, **options)
         self.stats = EmulatorStats()
         self.powered = True
         self._lock = threading.RLock()
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
-        self._bus: can.BusABC | None = None
         self._error: BaseException | None = None
-        self._routes: dict[int, Callable[[bytes], None]] = {}
+        self._ports = [_Port(i, c) for i, c in enumerate(names)]
+        self._port_of = {c: p for c, p in zip(names, self._ports, strict=True)}
         self._next_poll = 0.0
-        self._mit_first: float | None = None
+        self._step_first: float | None = None
+        self._reading: Any = None
         self._tau = [0.0] * n
         self._brake = [True] * n
         kind = Cia402Drive if protocol == "cia402" else AkMitMotor
-        self._drives: list[Any] = [kind(self, nid, j, cfg) for j, (nid, cfg)
-                                   in enumerate(zip(ids, self.motor_configs, strict=True))]
+        self._drives: list[Any] = []
+        for j, (nid, cfg, c) in enumerate(zip(ids, self.motor_configs, joint_channels,
+                                              strict=True)):
+            d = kind(self, nid, j, cfg)
+            port = self._port_of[c]
+            d.port = port.index
+            port.drives.append(d)
+            self._drives.append(d)
+        self._sensor_nodes: list[SensorNode] = []
+        for s, c in zip(sensors, sensor_channels, strict=True):
+            port = self._port_of[c]
+            node = SensorNode(self, s, port.index)
+            port.sensors.append(node)
+            self._sensor_nodes.append(node)
+        self._drive_ports = [p for p in self._ports if p.drives]
         self.drives: dict[int, Any] = {d.node_id: d for d in self._drives}
+        self.sensors: dict[int, SensorNode] = {s.node_id: s for s in self._sensor_nodes}
 
     # ------------------------------------------------------------- public API
     @property
@@ -1518,11 +1759,11 @@ class Emulator:
         with self._lock:
             yield
 
-    # ---------------------------------------------------- used by the drives
-    def send(self, cob_id: int, data: bytes) -> None:
+    # ---------------------------------------------------- used by the nodes
+    def send(self, cob_id: int, data: bytes, port: int = 0) -> None:
         msg = can.Message(arbitration_id=cob_id, data=data, is_extended_id=False, check=False)
         try:
-            self._bus.send(msg, timeout=_SEND_TIMEOUT_S)
+            self._ports[port].bus.send(msg, timeout=_SEND_TIMEOUT_S)
         except can.CanOperationError:
             self.stats.tx_dropped += 1
             return
@@ -1532,28 +1773,42 @@ class Emulator:
         if t < self._next_poll:
             self._next_poll = t
 
+    def reading(self) -> Any:
+        """The plant's sensor reading after the latest step (one `read` per step, so the
+        plant's force noise draws as many numbers as a `SimBackend` run)."""
+        if self._reading is None:
+            self._reading = self.backend.read()
+        return self._reading
+
     def reroute(self) -> None:
-        """Rebuild the CAN id → handler table (after a COB-ID or NMT change)."""
+        """Rebuild each channel's CAN id → handler table (after a COB-ID or NMT change)."""
+        for port in self._ports:
+            self._route(port)
+
+    def _route(self, port: _Port) -> None:
         routes: dict[int, list[Callable[[bytes], None]]] = {}
 
         def add(cob: int, fn: Callable[[bytes], None]) -> None:
             routes.setdefault(cob, []).append(fn)
 
-        if self.protocol == "cia402":
-            add(0x000, self._on_nmt)
+        if self.protocol == "cia402" or not port.drives:
+            add(0x000, functools.partial(self._on_nmt, port))
             for node in range(1, 128):
-                add(0x700 + node, functools.partial(self._on_heartbeat, node))
-            syncs: dict[int, list[Cia402Drive]] = {}
-            for d in self._drives:
-                syncs.setdefault(d.sync_cob_id, []).append(d)
+                add(0x700 + node, functools.partial(self._on_heartbeat, port, node))
+            syncs: dict[int, tuple[list[Any], list[SensorNode]]] = {}
+            for d in port.drives:
+                syncs.setdefault(d.sync_cob_id, ([], []))[0].append(d)
                 add(0x600 + d.node_id, d.on_sdo)
                 for p in d.rpdos:
                     if d._pdo_valid(p):
                         add(d._pdo_cob(p), functools.partial(d.on_rpdo, p))
-            for cob, drives in syncs.items():
-                add(cob, functools.partial(self._on_sync, drives))
+            for s in port.sensors:
+                syncs.setdefault(0x080, ([], []))[1].append(s)
+                add(0x600 + s.node_id, s.on_sdo)
+            for cob, (drives, sensor_nodes) in syncs.items():
+                add(cob, functools.partial(self._on_sync, port, drives, sensor_nodes))
         else:
-            for m in self._drives:
+            for m in port.drives:
                 add(m.node_id, m.on_frame)
         table: dict[int, Callable[[bytes], None]] = {}
         for cob, fns in routes.items():
@@ -1561,7 +1816,7 @@ class Emulator:
                 table[cob] = fns[0]
             else:
                 table[cob] = functools.partial(self._fan_out, tuple(fns))
-        self._routes = table
+        port.routes = table
 
     @staticmethod
     def _fan_out(fns: tuple[Callable[[bytes], None], ...], data: bytes) -> None:
@@ -1569,7 +1824,7 @@ class Emulator:
             fn(data)
 
     # -------------------------------------------------------------- handlers
-    def _on_nmt(self, data: bytes) -> None:
+    def _on_nmt(self, port: _Port, data: bytes) -> None:
         if len(data) != 2:
             self.stats.bad("nmt length")
             return
@@ -1578,31 +1833,74 @@ class Emulator:
                            NMT_RESET_COMM):
             self.stats.bad("nmt command")
             return
-        for d in self._drives:
+        for d in port.drives:
             if node == 0 or node == d.node_id:
                 d.on_nmt(command)
+        for s in port.sensors:
+            if node == 0 or node == s.node_id:
+                s.on_nmt(command)
 
-    def _on_heartbeat(self, node: int, data: bytes) -> None:
+    def _on_heartbeat(self, port: _Port, node: int, data: bytes) -> None:
         if len(data) != 1:
             self.stats.bad("heartbeat length")
             return
         now = time.monotonic()
-        for d in self._drives:
+        for d in port.drives:
             if d.node_id != node:
                 d.on_heartbeat(node, now)
 
-    def _on_sync(self, drives: list[Cia402Drive], data: bytes) -> None:
+    def _on_sync(self, port: _Port, drives: list[Cia402Drive],
+                 sensor_nodes: list[SensorNode], data: bytes) -> None:
+        """One SYNC on `port`. The plant steps once every channel carrying drives has
+        had its SYNC (at once with one such channel); each node then transmits (drives:
+        the state after the step). A SYNC on a sensor-only channel while a step is
+        pending waits for it; otherwise its sensors send the latest step's state."""
         if len(data) > 1:
             self.stats.bad("sync length")
             return
         self.stats.syncs += 1
+        if self.protocol == "ak_mit":  # sensors only: AK channels carry no SYNC
+            if self._step_first is not None:
+                port.deferred.extend(sensor_nodes)
+            else:
+                self._transmit(sensor_nodes)
+            return
         for d in drives:
             d.sync_apply()
+        if not drives and not any(p.synced for p in self._drive_ports):
+            self._transmit(sensor_nodes)
+            return
+        port.deferred.extend(drives)
+        port.deferred.extend(sensor_nodes)
+        if drives:
+            port.synced = True
+        if all(p.synced for p in self._drive_ports):
+            self._sync_step()
+        elif self._step_first is None:
+            self._step_first = time.monotonic()
+            self.wake_at(self._step_first + STEP_TIMEOUT_S)
+
+    def _sync_step(self) -> None:
+        """The CiA 402 plant step, then every deferred transmission."""
         self._step()
+        self._step_first = None
+        for p in self._ports:
+            p.synced = False
+        self._flush()
+
+    def _flush(self) -> None:
         now = time.monotonic()
-        for d in drives:
-            d.sync_transmit()
-            d.tx_async(now)
+        for p in self._ports:
+            nodes, p.deferred = p.deferred, []
+            for node in nodes:
+                node.sync_transmit()
+                if isinstance(node, Cia402Drive):
+                    node.tx_async(now)
+
+    @staticmethod
+    def _transmit(sensor_nodes: list[SensorNode]) -> None:
+        for s in sensor_nodes:
+            s.sync_transmit()
 
     def _step(self) -> None:
         tau, brake = self._tau, self._brake
@@ -1612,12 +1910,13 @@ class Emulator:
             if not powered:
                 tau[j], brake[j] = 0.0, True
         self.backend.write_joints(tau, brake)
+        self._reading = None
         self.stats.plant_steps += 1
 
     def mit_command_received(self, now: float) -> None:
-        if self._mit_first is None:
-            self._mit_first = now
-            self.wake_at(now + MIT_STEP_TIMEOUT_DT * self.dt_s)
+        if self._step_first is None:
+            self._step_first = now
+            self.wake_at(now + STEP_TIMEOUT_S)
         if all(m.commanded for m in self._drives):
             self._mit_step()
 
@@ -1625,16 +1924,18 @@ class Emulator:
         self._step()
         for m in self._drives:
             m.after_step()
-        self._mit_first = None
+        self._step_first = None
+        self._flush()
 
     # ------------------------------------------------------------------ loop
     def _start(self) -> None:
-        self._bus = can.Bus(interface="virtual", channel=self.channel,
-                            receive_own_messages=False)
+        buses = _open_buses(self.channels)
+        for port, bus in zip(self._ports, buses, strict=True):
+            port.bus = bus
         self.backend.open()
         self.reroute()
-        self._thread = threading.Thread(target=self._run, name=f"can-emulator-{self.channel}",
-                                        daemon=True)
+        self._thread = threading.Thread(target=self._run, daemon=True,
+                                        name=f"can-emulator-{'+'.join(self.channels)}")
         self._thread.start()
 
     def _run(self) -> None:
@@ -1644,18 +1945,20 @@ class Emulator:
             self._error = exc
 
     def _loop(self) -> None:
-        bus, stats, lock = self._bus, self.stats, self._lock
+        bus, stats, lock = self._ports[0].bus, self.stats, self._lock
         clock = time.monotonic
         perf = time.perf_counter
         with lock:
             now = clock()
-            if self.protocol == "cia402":
-                for d in self._drives:
-                    d.boot(now)
+            for node in (*self._drives, *self._sensor_nodes):
+                if isinstance(node, Cia402Drive):
+                    node.boot(now)
+                elif isinstance(node, SensorNode):
+                    node.boot()
             self._next_poll = now
         while not self._stop.is_set():
             timeout = min(max(self._next_poll - clock(), 0.0), _IDLE_S)
-            msg = bus.recv(timeout)
+            msg = bus.recv(timeout)  # every channel's frames (one shared queue)
             with lock:
                 t0 = perf()
                 # drain what is queued before the timers run, so that a thread that was
@@ -1678,14 +1981,17 @@ class Emulator:
         delay = time.time() - msg.timestamp
         if delay > stats.max_rx_delay_s:
             stats.max_rx_delay_s = delay
-        if msg.is_error_frame:
+        port = self._port_of.get(msg.channel) if len(self._ports) > 1 else self._ports[0]
+        if port is None:
+            stats.bad("unknown channel")
+        elif msg.is_error_frame:
             stats.bad("error frame")
         elif msg.is_remote_frame:
             stats.bad("remote frame")
         elif msg.is_extended_id or msg.is_fd:
             stats.bad("unknown id")
         else:
-            handler = self._routes.get(msg.arbitration_id)
+            handler = port.routes.get(msg.arbitration_id)
             if handler is None:
                 stats.bad("unknown id")
             else:
@@ -1695,40 +2001,47 @@ class Emulator:
         nxt = now + _IDLE_S
         for d in self._drives:
             nxt = min(nxt, d.poll(now))
-        if self._mit_first is not None:
-            due = self._mit_first + MIT_STEP_TIMEOUT_DT * self.dt_s
-            if now >= due:
-                self._mit_step()
+        if self._step_first is not None:
+            due = self._step_first + STEP_TIMEOUT_S
+            if now >= due:  # a channel stayed silent: step with what has arrived
+                if self.protocol == "ak_mit":
+                    self._mit_step()
+                else:
+                    self._sync_step()
             else:
                 nxt = min(nxt, due)
         self._next_poll = max(nxt, now)
 
     def _shutdown(self, join_timeout_s: float = 5.0) -> BaseException | None:
-        """Stop and join the thread, shut the bus down; return the thread's exception."""
+        """Stop and join the thread, shut the buses down; return the thread's exception."""
         self._stop.set()
         hung = False
         if self._thread is not None:
             self._thread.join(join_timeout_s)
             hung = self._thread.is_alive()
-        if self._bus is not None:
-            self._bus.shutdown()
+        for port in self._ports:
+            if port.bus is not None:
+                port.bus.shutdown()
         with self._lock:
             self.backend.close()
         if hung:
-            return RuntimeError(f"emulator thread on {self.channel!r} did not stop within "
-                                f"{join_timeout_s} s")
+            return RuntimeError(f"emulator thread on {'+'.join(self.channels)!r} did not "
+                                f"stop within {join_timeout_s} s")
         return self._error
 
 
 @contextlib.contextmanager
-def run_emulator(robot: str | Robot, protocol: str, channel: str,
+def run_emulator(robot: str | Robot, protocol: str, channel: str | Sequence[str],
                  node_ids: list[int] | None = None, *, seed: int = 0, dt_s: float = 1e-3,
-                 config: Any = None) -> Iterator[Emulator]:
+                 config: Any = None, sensors: Sequence[SensorSpec] = ()
+                 ) -> Iterator[Emulator]:
     """Run the emulated drives of `robot` ("cia402" or "ak_mit", one per joint, node ids
-    1..n by default) on the python-can virtual channel `channel` in one background
-    thread; yield the `Emulator`. On exit the thread is joined and the bus shut down; an
-    exception raised in the thread is re-raised here."""
-    emu = Emulator(robot, protocol, channel, node_ids, seed=seed, dt_s=dt_s, config=config)
+    1..n by default) on the python-can virtual channel `channel` (or one channel per
+    joint: a sequence), and the CANopen sensor nodes `sensors`, in one background
+    thread; yield the `Emulator`. On exit the thread is joined and the buses shut down;
+    an exception raised in the thread is re-raised here."""
+    emu = Emulator(robot, protocol, channel, node_ids, seed=seed, dt_s=dt_s, config=config,
+                   sensors=sensors)
     try:
         emu._start()
     except BaseException:

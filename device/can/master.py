@@ -155,7 +155,13 @@ import numpy as np
 
 from device.backend import Backend, BackendError, Sensors
 from device.can import mit
-from device.can.config import BusConfig, HardwareConfig, JointConfig, SensorConfig
+from device.can.config import (
+    GRIP_FULL_SCALE_N,
+    BusConfig,
+    HardwareConfig,
+    JointConfig,
+    SensorConfig,
+)
 from device.robots.base import Robot
 from device.state import Reason, Status
 
@@ -488,6 +494,9 @@ class CanBackend(Backend):
             self.buses.append(_Bus(bc, drives, motors, sensors))
             self._drives += drives
             self._motors += motors
+        # buses carrying drives first: a sensor-only bus's SYNC then samples the state the
+        # drives' SYNC of the same cycle produced (in lockstep, after the plant's step)
+        self.buses.sort(key=lambda b: not (b.drives or b.motors))
         n = robot.nv
         self._force = config.force_sensor
         self._grip = config.grip_sensor
@@ -500,6 +509,14 @@ class CanBackend(Backend):
         self.bringup_log: list[str] = []
         self._fault: CanBackendError | None = None
         self._syncs = 0          # cycles (writes) since open
+
+    @property
+    def grip_full_scale_n(self) -> float:
+        """The grip sensor's full scale [N] (grip = force / full scale), the config's or
+        `GRIP_FULL_SCALE_N` without a grip sensor."""
+        g = self.config.grip_sensor
+        return float(g.full_scale_n) if g is not None and g.full_scale_n else \
+            GRIP_FULL_SCALE_N
 
     # ------------------------------------------------------------------ helpers
     def _eds_for(self, j: JointConfig) -> str:
@@ -845,12 +862,17 @@ class CanBackend(Backend):
                 return
             (counts,) = unpack(data)
             b.pending.discard(cob)
-            d.vel_next = b.sync_count + VELOCITY_EVERY
+            # the drive sends TPDO2 right after the TPDO1 of the same SYNC, so it belongs
+            # to that TPDO1's SYNC even when it is handled in the next cycle (an
+            # unexpected one, outside `pending`, can miss this cycle's drain): stamping it
+            # with the bus's count instead once misaligned `vel_next` by one and made
+            # lockstep runs depend on thread timing
+            d.vel_next = d.fb_sync + VELOCITY_EVERY
             if abs(counts * d.rad_per_count) > d.v_max:
                 stats["out_of_range"] += 1
                 return
             d.vel_counts = counts
-            d.vel_sync = b.sync_count
+            d.vel_sync = d.fb_sync
         return on_tpdo2
 
     def _sensor_handler(self, b: _Bus, s: _Sensor) -> Callable[[bytearray], None]:
@@ -1035,7 +1057,7 @@ class CanBackend(Backend):
         gs = self._sensor_nodes.get("grip")
         if gs is not None and gs.values:
             grip_n = gs.values[0] * gs.cfg.scale_n_per_count[0]
-            full = gs.cfg.full_scale_n or 200.0
+            full = gs.cfg.full_scale_n or GRIP_FULL_SCALE_N
             grip = min(1.0, max(0.0, grip_n / full))
         return Sensors(np.array(q), np.array(v), force, grip, grip_n, None)
 

@@ -19,11 +19,13 @@ def _sim(name: str) -> Backend:
 def _can_emu(name: str) -> Backend:
     from device.can.emulated import EmulatedCanBackend
 
-    return EmulatedCanBackend(load_robot(name), "cia402", seed=0)
+    return EmulatedCanBackend(load_robot(name), seed=0)
 
 
 BACKENDS = {
-    "can-emu-rehab3d": lambda: _can_emu("rehab3d"),
+    "can-emu-exo5": lambda: _can_emu("exo5"),         # 5 CiA 402 drives on two buses
+    "can-emu-rehab3d": lambda: _can_emu("rehab3d"),   # 3 drives, sensors on a 2nd bus
+    "can-emu-wrex5": lambda: _can_emu("wrex5"),       # 5 AK motors on two buses
     "sim-rehab3d": lambda: _sim("rehab3d"),
     "sim-exo5": lambda: _sim("exo5"),
     "sim-wrex5": lambda: _sim("wrex5"),

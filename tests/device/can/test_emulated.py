@@ -13,19 +13,25 @@ from device.can.emulated import EmulatedCanBackend, emulated_config
 from device.robots import load_robot
 from game.session import run_headless_session
 
-#: tolerances of can-emu against sim (measured: shelves 30 s, moderate, seed 0: score
-#: 60 vs 60, 6 vs 6 successes of 7 trials, mean movement time 3.20 vs 3.49 s): the bus
-#: adds one servo period of delay, 1 ‰ torque quantisation and a filtered velocity
+#: tolerances of can-emu against sim (measured: shelves 30 s, moderate, seed 0, sim vs
+#: can-emu: rehab3d score 60 vs 60, 6 vs 6 successes of 7 trials, mean movement time
+#: 3.20 vs 3.49 s; exo5 30 vs 30, 3 vs 3 of 4, 5.75 vs 5.75 s; wrex5 60 vs 60, 6 vs 6 of
+#: 7, 3.40 vs 3.40 s): the bus adds one servo period of delay, 1 ‰ torque quantisation
+#: and a filtered velocity
 SCORE_TOL = 10
 SUCCESS_TOL = 1
 MOVEMENT_TIME_REL = 0.25
 
 
 @pytest.mark.timeout(120)
-def test_a_headless_session_over_the_emulated_bus_matches_the_simulator() -> None:
+@pytest.mark.parametrize("robot", ["rehab3d", "exo5", "wrex5"])
+def test_a_headless_session_over_the_emulated_bus_matches_the_simulator(robot: str) -> None:
+    """rehab3d: 3 CiA 402 drives + 2 sensors on two buses; exo5: 5 drives on two buses;
+    wrex5: 5 AK motors on two buses, the sensors on a third."""
     threads = threading.active_count()
-    sim = run_headless_session("shelves", duration_s=30.0, seed=0)
-    emu = run_headless_session("shelves", duration_s=30.0, seed=0, device="can-emu")
+    sim = run_headless_session("shelves", robot=robot, duration_s=30.0, seed=0)
+    emu = run_headless_session("shelves", robot=robot, duration_s=30.0, seed=0,
+                               device="can-emu")
     assert emu["device"] == "can-emu" and emu["device_status"] == "ok"
     assert not [e for e in emu["events"] if e["type"] in ("protective_stop", "fault")]
     assert abs(emu["score"] - sim["score"]) <= SCORE_TOL
@@ -37,16 +43,66 @@ def test_a_headless_session_over_the_emulated_bus_matches_the_simulator() -> Non
     assert threading.active_count() == threads  # emulator and master threads ended
 
 
+@pytest.mark.timeout(120)
+def test_a_run_over_two_emulated_buses_is_deterministic() -> None:
+    """Lockstep over two buses: the plant steps once per servo tick whatever the machine's
+    load, so the same seed gives the same trials, to the bit (an early step on a wall-
+    clock timeout once made these differ under load)."""
+    runs = [run_headless_session("stove", robot="exo5", duration_s=10.0, seed=4,
+                                 device="can-emu") for _ in range(2)]
+    assert runs[0]["trials"] and runs[0]["trials"] == runs[1]["trials"]
+    assert runs[0]["score"] == runs[1]["score"]
+
+
 def test_the_emulated_configuration_and_its_refusals() -> None:
     cfg = emulated_config("rehab3d", "cia402", "chan-x")
-    assert [b.interface for b in cfg.buses] == ["virtual"] and cfg.buses[0].channel == "chan-x"
-    assert {j.protocol for j in cfg.joints} == {"cia402"} and cfg.force_sensor is None
-    with pytest.raises(ValueError, match="sit on 2 buses"):
-        EmulatedCanBackend(load_robot("exo5"))
+    assert [(b.interface, b.channel) for b in cfg.buses] == [
+        ("virtual", "chan-x-can0"), ("virtual", "chan-x-can1")]
+    assert {j.protocol for j in cfg.joints} == {"cia402"}
+    assert cfg.force_sensor.bus == "can1" and cfg.grip_sensor.node_id == 11  # over CAN
+    assert emulated_config("rehab3d", "ak_mit", "c").source.endswith("rehab3d_ak.toml")
+    assert EmulatedCanBackend(load_robot("wrex5")).protocol == "ak_mit"  # its shipped one
+    assert len(EmulatedCanBackend(load_robot("exo5")).config.buses) == 2
+    with pytest.raises(ValueError, match="no shipped cia402 configuration for 'wrex5'"):
+        emulated_config("wrex5", "cia402", "c")
     with pytest.raises(ValueError, match="valid: cia402, ak_mit"):
         emulated_config("rehab3d", "ethercat", "c")
     with pytest.raises(ValueError, match="valid devices: sim, can-emu"):
         run_headless_session("shelves", device="ethercat")
+
+
+@pytest.mark.timeout(60)
+@pytest.mark.parametrize("robot", ["rehab3d", "exo5", "wrex5"])
+def test_force_and_grip_cross_the_bus_from_the_sensor_nodes(robot: str) -> None:
+    """The handle's force and the grip reach the master as the sensor nodes' TPDOs
+    (0.01 N counts), equal to the plant's reading of the same step to half a count; a
+    sensor that goes silent is a protective stop naming it."""
+    from device.backend import BackendError, HumanInput
+    from device.state import Status
+
+    rob = load_robot(robot)
+    with EmulatedCanBackend(rob, seed=3) as backend:
+        emu = backend.emulator
+        s = backend.read()
+        backend.set_human(HumanInput(target=rob.fk(s.q) + np.array([0.0, 0.0, 0.03]),
+                                     stiffness_n_per_m=800.0, grip=0.4))
+        for _ in range(200):
+            backend.write(np.zeros(rob.nv), True)
+            s = backend.read()
+            r = emu.reading()  # the emulator is idle between the master's cycles
+            assert np.allclose(s.force_n, r.force_n, atol=0.005 + 1e-9)
+            assert s.grip_force_n == pytest.approx(r.grip_force_n, abs=0.005 + 1e-9)
+            assert s.grip == pytest.approx(r.grip, abs=0.005 / 200.0 + 1e-9)
+        assert s.force_n[2] > 10.0 and s.grip == pytest.approx(0.4, abs=1e-3)
+        assert not backend.master.stats["bad_length"]
+        grip_node = emu.sensors[backend.config.grip_sensor.node_id]
+        with emu.paused():
+            grip_node.on_nmt(0x02)  # NMT stop: the grip sensor falls silent
+        with pytest.raises(BackendError, match="grip sensor") as err:
+            for _ in range(10):
+                backend.write(np.zeros(rob.nv), True)
+                backend.read()
+        assert err.value.status is Status.PROTECTIVE_STOP
 
 
 @pytest.mark.timeout(60)

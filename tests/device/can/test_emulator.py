@@ -26,6 +26,7 @@ from device.can import mit  # noqa: E402
 from device.can.emulator import (  # noqa: E402
     EDS_PATH,
     MIT_MASTER_ID,
+    STEP_TIMEOUT_S,
     EmulatedPlant,
     MotorConfig,
     motor_configs,
@@ -565,18 +566,18 @@ def test_mit_command_reply_law_and_limp_on_timeout(channel: str) -> None:
         assert replies[0].v_rad_s == pytest.approx(-2.0 * plant.v[0],
                                                    abs=mit.quantum(lim, "v_rad_s"))
         assert replies[0] == replies[1] == replies[2]
-        # one motor alone: the step comes after the 5·dt step timeout
+        # one motor alone: the step comes after the step timeout
         t0 = time.monotonic()
         send(bus, 1, mit.pack_command(*cmd, lim))
-        assert _mit_reply(bus, 1, lim) is not None
-        assert time.monotonic() - t0 >= 5 * emu.dt_s
+        assert _mit_reply(bus, 1, lim, 2.0) is not None
+        assert time.monotonic() - t0 >= STEP_TIMEOUT_S
         assert emu.stats.plant_steps == steps + 2
         # set zero: the position now reads 0
         send(bus, 1, mit.SET_ZERO)
         assert _mit_reply(bus, 1, lim).p_rad == pytest.approx(0.0, abs=q_p)
         # CAN timeout: after 100 ms without a frame kp, kd, τ are zeroed — limp, not braked
         send(bus, 1, mit.pack_command(0.0, 0.0, 20.0, 1.0, 2.0, lim))
-        assert _mit_reply(bus, 1, lim, 0.2) is not None  # stepped by the timeout
+        assert _mit_reply(bus, 1, lim, 2.0) is not None  # stepped by the timeout
         assert wait_until(lambda: emu.drives[1].limp, 1.0)
         motor = emu.drives[1]
         assert (motor.kp, motor.kd, motor.t_ff) == (0.0, 0.0, 0.0)
@@ -711,3 +712,129 @@ def test_motor_configs_resolve_defaults_and_units() -> None:
         motor_configs(robot, [{}, {}])
     with pytest.raises(ValueError):
         run_emulator("rehab3d", "cia402", "never-started", [1, 2]).__enter__()
+
+
+# ----------------------------------------------------- several channels, sensor nodes
+def test_one_queue_serves_every_channel_in_send_order(channel: str) -> None:
+    """The emulator's buses share one receive queue: frames from two channels come out
+    of one `recv` in the order they were sent, each naming its channel."""
+    from device.can.emulator import _open_buses
+
+    a, b = f"{channel}-a", f"{channel}-b"
+    buses = _open_buses([a, b])
+    try:
+        with raw_bus(a) as ta, raw_bus(b) as tb:
+            for k in range(6):
+                send(ta if k % 2 == 0 else tb, 0x100 + k, [k])
+            got = [buses[0].recv(1.0) for _ in range(6)]
+            assert [(m.arbitration_id, m.channel) for m in got] == [
+                (0x100 + k, a if k % 2 == 0 else b) for k in range(6)]
+            assert buses[1].recv(0.0) is None  # one queue: nothing left
+            buses[1].send(can.Message(arbitration_id=0x55, data=b"", is_extended_id=False))
+            assert ta.recv(0.05) is None and tb.recv(1.0).arbitration_id == 0x55
+    finally:
+        for bus in buses:
+            bus.shutdown()
+
+
+def _start(bus: can.BusABC, node: int = 0) -> None:
+    send(bus, 0x000, [0x01, node])
+
+
+@pytest.mark.timeout(60)
+def test_two_drive_channels_step_the_plant_once_per_cycle(channel: str) -> None:
+    """exo5 on two channels (joints 1-3, 4-5): NMT stays on its channel; the plant steps
+    when both channels have had their SYNC, and each channel's TPDOs carry the state
+    after that step; a channel that stays silent delays the step by the step timeout."""
+    a, b = f"{channel}-a", f"{channel}-b"
+    with raw_bus(a) as ba, raw_bus(b) as bb, \
+            run_emulator("exo5", "cia402", [a, a, a, b, b]) as emu:
+        assert emu.channels == (a, b) and emu.node_ids == [1, 2, 3, 4, 5]
+        assert recv_until(ba, lambda m: m.arbitration_id == 0x701) is not None
+        assert recv_until(bb, lambda m: m.arbitration_id == 0x704) is not None
+        _start(ba)
+        assert wait_until(lambda: emu.drives[1].nmt == 0x05)
+        settle(emu)
+        assert emu.drives[4].nmt == 0x7F and emu.drives[5].nmt == 0x7F  # B not started
+        _start(bb)
+        assert wait_until(lambda: emu.drives[5].nmt == 0x05)
+        steps = emu.stats.plant_steps
+        for _ in range(10):
+            with emu.paused():
+                send(ba, 0x080, [])
+                send(bb, 0x080, [])
+            assert recv_until(bb, lambda m: m.arbitration_id == 0x185) is not None
+        assert emu.stats.plant_steps == steps + 10
+        while ba.recv(0.05) is not None:  # A's TPDOs of those cycles
+            pass
+        # only channel A's SYNC: the step comes after the step timeout, then A's TPDOs
+        t0 = time.monotonic()
+        send(ba, 0x080, [])
+        assert recv_until(ba, lambda m: m.arbitration_id == 0x181, 2.0) is not None
+        assert emu.stats.plant_steps == steps + 11
+        assert time.monotonic() - t0 >= STEP_TIMEOUT_S
+
+
+@pytest.mark.timeout(60)
+def test_a_sensor_node_reports_the_plants_force_and_grip_in_int16_counts(channel: str
+                                                                         ) -> None:
+    """The force (3 × INT16, 0.01 N) and grip (1 × INT16) sensor nodes: boot-up, no TPDO
+    before NMT start, then one TPDO per SYNC with the plant's reading after the step,
+    rounded to counts and saturating at INT16; the SDO server answers 0x1000 (CiA 404)
+    and refuses writes."""
+    from device.backend import HumanInput
+    from device.can.emulator import SensorSpec
+
+    d, s = f"{channel}-drives", f"{channel}-sensors"
+    sensors = [SensorSpec("force", 10, s, 1, (0.01,)),
+               SensorSpec("grip", 11, s, 1, (0.001,), full_scale_n=200.0)]
+    with raw_bus(d) as bd, raw_bus(s) as bs, \
+            run_emulator("rehab3d", "cia402", d, sensors=sensors) as emu:
+        assert emu.backend.grip_full_scale_n == 200.0
+        assert recv_until(bs, lambda m: m.arbitration_id == 0x70A and m.data == b"\x00")
+        hand = emu.robot.fk(emu.backend.q)
+        emu.set_human(HumanInput(target=hand + np.array([0.0, 0.02, 0.0]),
+                                 stiffness_n_per_m=1000.0, grip=0.2))
+        send(bs, 0x080, [])
+        assert recv_until(bs, lambda m: m.arbitration_id == 0x18A, timeout=0.2) is None
+        _start(bs)
+        _start(bd)
+        assert wait_until(lambda: emu.sensors[10].nmt == 0x05)
+        for _ in range(3):
+            with emu.paused():
+                send(bd, 0x080, [])
+                send(bs, 0x080, [])
+            f = recv_until(bs, lambda m: m.arbitration_id == 0x18A)
+            g = recv_until(bs, lambda m: m.arbitration_id == 0x18B)
+            with emu.paused():
+                r = emu.reading()
+            assert len(f.data) == 6 and len(g.data) == 2
+            counts = struct.unpack("<3h", f.data)
+            assert np.allclose(np.array(counts) * 0.01, r.force_n, atol=0.005)
+            assert abs(counts[1]) > 1000  # the 2 cm pull: ~20 N
+            assert struct.unpack("<h", g.data)[0] == 0x7FFF  # 40 N at 1 mN/count: saturated
+        assert emu.sensors[11].saturated == 3
+        send(bs, 0x60A, [0x40, 0x00, 0x10, 0x00, 0, 0, 0, 0])
+        up = recv_until(bs, lambda m: m.arbitration_id == 0x58A)
+        assert up.data[0] == 0x43 and struct.unpack("<I", up.data[4:])[0] == 0x194
+        send(bs, 0x60A, [0x23, 0x00, 0x10, 0x00, 1, 0, 0, 0])
+        ab = recv_until(bs, lambda m: m.arbitration_id == 0x58A)
+        assert ab.data[0] == 0x80 and struct.unpack("<I", ab.data[4:])[0] == 0x06010002
+        send(bs, 0x60A, [0x40, 0x00, 0x20, 0x00, 0, 0, 0, 0])
+        ab = recv_until(bs, lambda m: m.arbitration_id == 0x58A)
+        assert struct.unpack("<I", ab.data[4:])[0] == 0x06020000
+
+
+def test_sensor_and_channel_refusals() -> None:
+    from device.can.emulator import Emulator, SensorSpec
+
+    with pytest.raises(ValueError, match="cannot share their channel"):
+        Emulator("rehab3d", "ak_mit", "c", sensors=[SensorSpec("force", 10, "c")])
+    with pytest.raises(ValueError, match="distinct"):
+        Emulator("rehab3d", "cia402", "c", sensors=[SensorSpec("grip", 3, "s")])
+    with pytest.raises(ValueError, match="one per joint"):
+        Emulator("exo5", "cia402", ["a", "b"])
+    with pytest.raises(ValueError, match="needs 1 or 3"):
+        SensorSpec("force", 10, "s", scale_n_per_count=(0.01, 0.01))
+    with pytest.raises(ValueError, match="tpdo must be 1..4"):
+        SensorSpec("grip", 10, "s", tpdo=5)
