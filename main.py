@@ -153,13 +153,14 @@ def run_passive(args: argparse.Namespace) -> int:
                            wait_s=args.wait, slow_factor=args.slow_factor)
     try:
         out, _ = run_headless_passive(params, args.robot, args.patient or "healthy",
-                                      args.seed, args.json)
+                                      args.seed, args.json, device=args.device)
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     done = out["completion_time_s"]
+    where = "" if args.device == "sim" else " (over the emulated CAN bus)"
     print(f"Passive mode: {args.path} in {args.plane}, {args.size:g} m, {args.period:g} s "
-          f"on {args.robot}, patient {out['patient']}")
+          f"on {args.robot}{where}, patient {out['patient']}")
     print(f"  completed at {done:.2f} s" if done is not None else "  not completed")
     for s in out["stops"]:
         print(f"  stop at {s['t_stop']} s, released {s['t_release']} s, resumed "
@@ -347,8 +348,8 @@ def main(argv: list[str] | None = None) -> int:
             parser.error("--device can runs real drives in the window only: a headless "
                          "session's virtual patient cannot move a real arm")
     if args.mode == "passive":
-        if args.device != "sim":
-            parser.error("passive mode runs headless on the simulator (--device sim)")
+        if args.device not in ("sim", "can-emu"):
+            parser.error("passive mode runs headless on --device sim or can-emu")
         return run_passive(args)  # headless; in the window it is a plan's "passive" task
     if args.patient is None:
         args.patient = "moderate"

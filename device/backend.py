@@ -75,10 +75,14 @@ class Backend(ABC):
     #: the hardware's joint torque limits [N·m] when below the model's `tau_max` (the
     #: servo then fits the torque into these, keeping the force's direction); None: none
     torque_limits_nm: np.ndarray | None = None
+    #: whether joints can render a stiffness and damping in their own control loop
+    #: (`write(..., local_gains=...)`: T-Motor AK motors in MIT mode); False: ignored
+    supports_local_gains: bool = False
 
     def __init__(self, robot: Robot) -> None:
         self.robot = robot
         self._is_open = False
+        self.local_gains_refused = 0
 
     # ------------------------------------------------------------------ lifecycle
     @property
@@ -114,11 +118,28 @@ class Backend(ABC):
             raise BackendError(f"{type(self).__name__}: read on a closed backend")
         return self._read()
 
-    def write(self, tau: np.ndarray, brake: bool) -> None:
+    def write(self, tau: np.ndarray, brake: bool,
+              local_gains: tuple[np.ndarray, np.ndarray] | None = None) -> None:
         """Command joint torques [N·m] (already checked and clamped by the servo loop) and
-        the brake state."""
+        the brake state.
+
+        `local_gains` = (kp [N·m/rad], kd [N·m·s/rad]) per joint asks a backend that
+        `supports_local_gains` to add, in each joint's own loop, kp·(q_meas − q) +
+        kd·(v_meas − v) around the joint state of its latest reading, so that at that
+        state the joint torque is `tau` and the stiffness and damping act between two
+        servo ticks at the joint's own rate. Ignored with the brake, by backends without
+        the capability, and when not finite, non-negative values of the joints' count
+        (then counted in `local_gains_refused`: the plain torque is still safe)."""
         if not self._is_open:
             raise BackendError(f"{type(self).__name__}: write on a closed backend")
+        if local_gains is not None and not brake and self.supports_local_gains:
+            kp, kd = (np.asarray(g, dtype=float) for g in local_gains)
+            n = self.robot.nv
+            if (kp.shape == kd.shape == (n,) and np.isfinite(kp).all()
+                    and np.isfinite(kd).all() and (kp >= 0).all() and (kd >= 0).all()):
+                self._write_local(tau, kp, kd)
+                return
+            self.local_gains_refused += 1
         self._write(tau, brake)
 
     def set_human(self, human: HumanInput) -> None:  # noqa: B027 - optional hook
@@ -138,3 +159,8 @@ class Backend(ABC):
     @abstractmethod
     def _write(self, tau: np.ndarray, brake: bool) -> None:
         """Apply torques and brake state for the next period."""
+
+    def _write_local(self, tau: np.ndarray, kp: np.ndarray, kd: np.ndarray) -> None:
+        """Apply torques with local joint gains, brake released (backends that
+        `supports_local_gains`; see `write`)."""
+        raise NotImplementedError(f"{type(self).__name__} has no local joint gains")

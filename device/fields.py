@@ -135,7 +135,11 @@ class Spring(Field):
     `dead_band_m` (0..1 m) lets the handle move freely within that distance of the target:
     with e = target(t) − x and d = |e|, the force is zero for d ≤ dead_band_m, and beyond
     it F = k·(d − dead_band_m)·e/d + b·(target velocity − v) (spring on the excess only,
-    damping only outside the band), then the cap. dead_band_m = 0 is the plain law."""
+    damping only outside the band), then the cap. dead_band_m = 0 is the plain law.
+
+    `local=True` asks a device whose joints close their own loop (T-Motor AK motors in
+    MIT mode, `Backend.supports_local_gains`) to render this spring's stiffness and
+    damping there as well (`local_gains`); the force is the same, see `device.servo`."""
 
     target: Vec
     stiffness_n_per_m: float
@@ -145,6 +149,7 @@ class Spring(Field):
     max_force_n: float = math.inf
     move_duration_s: float = math.inf
     dead_band_m: float = 0.0
+    local: bool = False
     code: ClassVar[int] = 1
 
     def __post_init__(self) -> None:
@@ -165,6 +170,26 @@ class Spring(Field):
                            _positive_or_inf("Spring.move_duration_s", self.move_duration_s))
         object.__setattr__(self, "dead_band_m",
                            _nonneg("Spring.dead_band_m", self.dead_band_m, 1.0))
+        if self.local not in (True, False, 0.0, 1.0):
+            raise ValueError(f"Spring.local must be True or False, got {self.local!r}")
+        object.__setattr__(self, "local", bool(self.local))
+
+    def local_gains(self, x: Vec, v: Vec, t: float) -> tuple[float, float]:
+        """The stiffness [N/m] and damping [N·s/m] the force has around (x, v) at t, for a
+        device rendering them locally: (k, b) where the plain law acts, (0, 0) inside the
+        dead band or while the cap holds |F| (the force does not grow there); (0, 0) for
+        a spring that is not `local`."""
+        if not self.local:
+            return (0.0, 0.0)
+        k, b = self.stiffness_n_per_m, self.damping_ns_per_m
+        if self.dead_band_m > 0.0 or self.max_force_n != math.inf:
+            fx, fy, fz = self.force(x, v, t)
+            mag2 = fx * fx + fy * fy + fz * fz
+            if mag2 == 0.0 and self.dead_band_m > 0.0:
+                return (0.0, 0.0)
+            if mag2 >= self.max_force_n * self.max_force_n * (1.0 - 1e-9):
+                return (0.0, 0.0)
+        return (k, b)
 
     def force(self, x: Vec, v: Vec, t: float) -> Vec:
         k, b = self.stiffness_n_per_m, self.damping_ns_per_m
@@ -199,7 +224,7 @@ class Spring(Field):
     def pack(self) -> list[float]:
         return [*self.target, self.stiffness_n_per_m, self.damping_ns_per_m,
                 *self.target_velocity, self.t_ref_s, self.max_force_n, self.move_duration_s,
-                self.dead_band_m]
+                self.dead_band_m, float(self.local)]
 
 
 @dataclass(frozen=True)
@@ -510,6 +535,8 @@ class FieldSet(Field):
                              f"arm={arm:g}; each must be <= 1")
         forces = tuple(f for f in flat if not isinstance(f, GravityCompensation))
         object.__setattr__(self, "_forces", forces)
+        object.__setattr__(self, "_local", tuple(
+            f for f in flat if isinstance(f, Spring) and f.local))
         object.__setattr__(self, "_gravity", (dev, arm))
 
     def items(self) -> tuple[Field, ...]:
@@ -523,6 +550,19 @@ class FieldSet(Field):
             fy += b
             fz += c
         return (fx, fy, fz)
+
+    def local_gains(self, x: Vec, v: Vec, t: float) -> tuple[float, float] | None:
+        """The summed `Spring.local_gains` of the set's local springs (isotropic stiffness
+        [N/m], damping [N·s/m]), or None when the set has none."""
+        local = self._local  # type: ignore[attr-defined]
+        if not local:
+            return None
+        k = b = 0.0
+        for f in local:
+            dk, db = f.local_gains(x, v, t)
+            k += dk
+            b += db
+        return (k, b)
 
     @property
     def gravity(self) -> tuple[float, float]:
@@ -575,7 +615,7 @@ def unpack_fields(buf: np.ndarray) -> FieldSet:
         cls = _BY_CODE[int(code)]
         if cls is Spring:
             items.append(Spring(tuple(p[0:3]), p[3], p[4], tuple(p[5:8]), p[8], p[9], p[10],
-                                p[11]))
+                                p[11], p[12]))
         elif cls is Damper:
             items.append(Damper(p[0]))
         elif cls is ConstantForce:

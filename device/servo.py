@@ -20,6 +20,16 @@ friction over ~0.1 rad). It exerts no static force at the handle, so the fields 
 same, and keeps the arm's free directions (elbow swivel, humeral rotation) from
 drifting into the joint limits under Cartesian forces, as a person's own posture would.
 
+**Local joint gains.** When the field has `Spring(local=True)` terms (passive mode's
+tracking spring) and the backend `supports_local_gains` (AK motors in MIT mode), the
+tick also sends per joint kp = g·k·(JᵀJ)_jj and kd = g·b·(JᵀJ)_jj — the diagonal of the
+springs' joint-space stiffness Jᵀ(kI)J and damping, g the watchdog gain — which the
+motor adds around the joint state just read: at that state its torque is exactly the
+servo's (checked and clamped) τ; between ticks each joint's share of the spring acts at
+the motor's own control rate on its fresh position instead of on a 1-period-old sample.
+Not sent while the torque is being fitted into its limits, inside a spring's dead band
+or while its force cap holds, or with the brake.
+
 A late period (over `overrun_s`) is a protective stop when the backend's plant runs
 between ticks (hardware); a simulated plant waits for the loop, so there it is only
 counted. `LockstepDriver` advances the core `n` ticks per `step(n)` in the caller's thread; time
@@ -152,6 +162,9 @@ class ServoCore:
         self._zero = np.zeros(nv)
         #: the null-space posture gains, for robots with more joints than 3
         self._posture = posture_gains(self.robot) if posture and nv > 3 else None
+        #: local joint gains (kp, kd) sent with the last torque, or None (see below)
+        self.local_gains: tuple[np.ndarray, np.ndarray] | None = None
+        self._local_capable = bool(backend.supports_local_gains)
 
     # ---------------------------------------------------------------- commands
     def set_field(self, field: Field, t: float | None = None, release: bool = True) -> None:
@@ -262,14 +275,23 @@ class ServoCore:
             safety.trip(t, LEVEL_SOFTWARE, Reason.TORQUE_NONFINITE, Status.PROTECTIVE_STOP)
             self._hold()
             return
+        saturated = False
         for a, b in zip(tau.tolist(), self._tau_max_l, strict=True):
             if a > b or -a > b:
                 tau = fit_torque(self._zero if tau_g is None else tau_g, tau_f, self._tau_max_l)
                 self.saturated_ticks += 1
+                saturated = True
                 break
         self.tau = tau
         self.holding = False
-        self._write(tau, False)
+        local = None
+        if self._local_capable and not saturated:
+            lg = self.field.local_gains(xl, vl, t)
+            if lg is not None and (lg[0] > 0.0 or lg[1] > 0.0):
+                jj = np.einsum("ij,ij->j", J, J)  # diag(JᵀJ) [m²/rad²]
+                local = (gain * lg[0] * jj, gain * lg[1] * jj)
+        self.local_gains = local
+        self._write(tau, False, local)
 
     def _blend_alpha(self, t: float) -> float:
         return min(1.0, (t - self.t_switch) / self.config.fade_in_s)
@@ -291,9 +313,10 @@ class ServoCore:
         self.holding = True
         self._write(self._zero, True)
 
-    def _write(self, tau: np.ndarray, brake: bool) -> None:
+    def _write(self, tau: np.ndarray, brake: bool,
+               local: tuple[np.ndarray, np.ndarray] | None = None) -> None:
         try:
-            self.backend.write(tau, brake)
+            self.backend.write(tau, brake, local)
         except BackendError as e:
             self.safety.trip(self.t, LEVEL_SOFTWARE, e.reason, e.status, e.detail)
 

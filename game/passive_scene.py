@@ -15,8 +15,10 @@ device: the scene shows the reason and End leads on with it.
 The device: the passive controller needs control of every servo tick (the reference is
 refreshed every 16 ticks, the force limit is checked on every tick's reading, and the
 stop comes within one tick of the crossing), which the real-time servo process does not
-offer. So this scene builds its own in-process lockstep device,
-``LockstepDriver(SimBackend(load_robot(app.robot), seed=app.seed))``, instead of
+offer. So this scene builds its own in-process lockstep device on the app's device
+(`therapy.passive.passive_backend`: the simulator, or with ``--device can-emu`` the CAN
+master against the emulated drives; with ``--device can`` — real drives — the task is
+refused with that reason, rather than showing a simulated arm), instead of
 ``app.open_driver()``, and steps a `therapy.passive.PassiveRun` on it 16 or 17 ticks per
 60 Hz frame (60 frames = 1000 ticks, as `game.session.TaskSession`): with the same
 parameters, patient and seed the run is tick for tick the headless
@@ -105,9 +107,8 @@ class PassiveScene(Scene):
         from device.robots import load_robot
         from device.safety import SafetyConfig
         from device.servo import LockstepDriver
-        from device.sim import SimBackend
         from therapy.impairments import parse_patient_spec
-        from therapy.passive import make_plan, passive_patient
+        from therapy.passive import make_plan, passive_backend, passive_patient
 
         self.payload = dict(payload)
         self.error: str | None = None
@@ -131,11 +132,11 @@ class PassiveScene(Scene):
             self.robot_name = str(payload.get("robot", app.robot))
             robot = load_robot(self.robot_name)
             make_plan(self.params, robot, SafetyConfig())  # refused before a device exists
+            backend = passive_backend(robot, app.seed, app.device)  # refuses real drives
         except ValueError as e:
             self.error = str(e)
         else:
             self.patient_spec = None if spec is None else str(spec)
-            backend = SimBackend(robot, seed=app.seed)
             vp = (None if spec is None else
                   passive_patient(spec, robot, app.seed, backend.grip_full_scale_n))
             self.driver = LockstepDriver(backend).open()

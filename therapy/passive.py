@@ -162,7 +162,8 @@ def _tracking_field(robot: Any, safety: SafetyConfig, p: np.ndarray, v: np.ndarr
              + BoxWall(tuple(lo - 0.01), tuple(hi + 0.01), k_wall, 1.0)
              + Spring(tuple(p.tolist()), k, TRACK_DAMPING_NS_PER_M,
                       target_velocity=tuple(v.tolist()), t_ref_s=t,
-                      max_force_n=TRACK_MAX_FORCE_FRACTION * safety.force_limit_n))
+                      max_force_n=TRACK_MAX_FORCE_FRACTION * safety.force_limit_n,
+                      local=True))  # in the joints' own loops too, where they can
     if f_ff is not None and np.any(f_ff != 0.0):
         field = field + ConstantForce(tuple(f_ff.tolist()))
     return field
@@ -503,26 +504,50 @@ def passive_patient(spec: Any, robot: Any, seed: int = 0,
                           impairments=[relaxed, *spec.impairments(rng, workspace=ws)])
 
 
+#: The devices a passive run can use: it steps its driver tick by tick (spasm detection
+#: within one servo tick), so only the lockstep ones.
+PASSIVE_DEVICES = ("sim", "can-emu")
+
+
+def passive_backend(robot: Any, seed: int, device: str = "sim") -> Any:
+    """The lockstep backend of a passive run: the simulator, or the CAN master against
+    the emulated drives (`device.can.emulated`; with AK motors whose config sets
+    `ak_local_gains`, the tracking spring is also rendered in the motors' own loop)."""
+    if device == "sim":
+        from device.sim import SimBackend
+
+        return SimBackend(robot, seed=seed)
+    if device == "can-emu":
+        from device.can.emulated import EmulatedCanBackend
+
+        return EmulatedCanBackend(robot, seed=seed)
+    raise ValueError(f"passive mode runs on {', '.join(PASSIVE_DEVICES)}, not {device!r}: "
+                     f"it steps the servo tick by tick in its own thread, which real "
+                     f"hardware's real-time servo process does not offer")
+
+
 def run_headless_passive(params: PassiveParams, robot: str = "rehab3d",
                          patient: str = "healthy", seed: int = 0,
-                         json_path: Any = None) -> tuple[dict[str, Any], PassiveResult]:
+                         json_path: Any = None, device: str = "sim",
+                         ) -> tuple[dict[str, Any], PassiveResult]:
     """The headless passive contract: parse the patient SPEC, check the request, run it on
-    the simulated robot in lockstep, and return (and optionally write) the JSON dict."""
+    the simulated robot (or `device="can-emu"`: over the emulated CAN bus) in lockstep,
+    and return (and optionally write) the JSON dict."""
     import json as _json
 
     from device.robots import load_robot
     from device.servo import LockstepDriver
-    from device.sim import SimBackend
     from therapy.impairments import parse_patient_spec
 
     spec = parse_patient_spec(patient)
     rob = load_robot(robot)
     make_plan(params, rob, SafetyConfig())  # refuse before anything is built or moves
-    backend = SimBackend(rob, seed=seed)
+    backend = passive_backend(rob, seed, device)
     vp = passive_patient(spec, rob, seed, backend.grip_full_scale_n)
     with LockstepDriver(backend) as drv:
         result = run_passive(params, drv, vp)
-    out = {"mode": "passive", "robot": robot, "patient": str(spec), "seed": seed,
+    out = {"mode": "passive", "robot": robot, "device": device, "patient": str(spec),
+           "seed": seed,
            "path": params.path, "plane": params.plane, "size_m": params.size_m,
            "period_s": params.period_s, "force_limit_n": params.force_limit_n,
            "wait_s": params.wait_s, "slow_factor": params.slow_factor,

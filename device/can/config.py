@@ -14,6 +14,10 @@ Top level
   ``servo_rate_hz``             servo / SYNC rate [Hz], 100..5000, default 1000.
   ``feedback_timeout_periods``  servo periods without feedback before a joint counts as
                                 lost, integer 1..50, default 3.
+  ``ak_local_gains``            boolean, default false: the AK motors (MIT mode) render
+                                the stiffness and damping of passive mode's tracking
+                                spring in their own loop as well (`device.servo`, "local
+                                joint gains"); needs ak_mit joints.
 
 ``[[bus]]`` (one or more)
   ``name``          unique name that joints and sensors refer to, e.g. "can0".
@@ -103,8 +107,8 @@ DATA_BITRATE_MAX = budget.DATA_BITRATE_MAX
 BUS_LOAD_LIMIT = 0.8
 GRIP_FULL_SCALE_N = 200.0
 
-_TOP_KEYS = ("robot", "servo_rate_hz", "feedback_timeout_periods", "bus", "joint",
-             "force_sensor", "grip_sensor")
+_TOP_KEYS = ("robot", "servo_rate_hz", "feedback_timeout_periods", "ak_local_gains", "bus",
+             "joint", "force_sensor", "grip_sensor")
 _BUS_KEYS = ("name", "interface", "channel", "bitrate", "fd", "data_bitrate")
 _JOINT_COMMON = ("name", "bus", "protocol", "node_id", "gear_ratio", "direction",
                  "zero_offset_rad", "torque_limit_nm", "speed_limit_rad_s")
@@ -226,6 +230,7 @@ class HardwareConfig:
     joints: tuple[JointConfig, ...]
     force_sensor: SensorConfig | None = None
     grip_sensor: SensorConfig | None = None
+    ak_local_gains: bool = False
 
     @property
     def sensors(self) -> tuple[SensorConfig, ...]:
@@ -489,6 +494,7 @@ def parse_config(data: Mapping[str, Any], source: str) -> HardwareConfig:
     rate = top.number("servo_rate_hz", lo=SERVO_RATE_RANGE_HZ[0], hi=SERVO_RATE_RANGE_HZ[1],
                       lo_open=False, default=1000.0)
     timeout = top.integer("feedback_timeout_periods", *FEEDBACK_TIMEOUT_RANGE, 3)
+    local_gains = top.boolean("ak_local_gains", False)
 
     buses: dict[str, BusConfig] = {}
     for i, raw in enumerate(_array(source, data, "bus")):
@@ -518,8 +524,12 @@ def parse_config(data: Mapping[str, Any], source: str) -> HardwareConfig:
                               f"{other} on bus {bus_name!r}; node ids must be unique per bus "
                               f"(1..127)")
 
+    if local_gains and not any(j.protocol == "ak_mit" for j in joints):
+        raise ConfigError(f"{source}: ak_local_gains: true needs ak_mit joints (CiA 402 "
+                          f"drives in cyclic synchronous torque mode have no local gains); "
+                          f"remove it or set it to false")
     config = HardwareConfig(source, robot, rate, timeout, tuple(buses.values()), joints,
-                            sensors.get("force"), sensors.get("grip"))
+                            sensors.get("force"), sensors.get("grip"), local_gains)
     for i, bus in enumerate(config.buses):
         on_bus = config.joints_on(bus.name)
         if any(j.protocol == "ak_mit" for j in on_bus) and (

@@ -90,6 +90,8 @@ class EmulatedCanBackend(Backend):
         self.channel = channel or f"can-emu-{robot.name}-{next(_channels)}"
         self.config = emulated_config(robot.name, protocol, self.channel)
         self.protocol: str = self.config.joints[0].protocol
+        self.supports_local_gains = bool(self.config.ak_local_gains
+                                         and self.protocol == "ak_mit")
         self.torque_limits_nm = np.array(self.config.torque_limits_nm)
         self.emulator: Any = None
         self.master: Any = None
@@ -145,12 +147,19 @@ class EmulatedCanBackend(Backend):
         return self.master.read()
 
     def _write(self, tau: np.ndarray, brake: bool) -> None:
+        self._hand_over()
+        self.master.write(tau, brake)
+
+    def _write_local(self, tau: np.ndarray, kp: np.ndarray, kd: np.ndarray) -> None:
+        self._hand_over()
+        self.master.write(tau, False, (kp, kd))
+
+    def _hand_over(self) -> None:
         if self._human_pending and self.emulator is not None:
             # the emulator is idle here (the previous step's frames are all in), so the
             # hand applies from the coming step on, as `SimBackend.set_human` does
             self._human_pending = False
             self.emulator.set_human(self._human)
-        self.master.write(tau, brake)
 
     def set_human(self, human: HumanInput) -> None:
         """The simulated hand, handed to the plant at the next `write`: set now, it would

@@ -330,6 +330,8 @@ class _Motor:
     cmd: can.Message = field(init=False)
     t_max: float = field(init=False)     # |τ_motor| that may be commanded [N·m]
     t_half_q: float = field(init=False)  # half a torque code [N·m]
+    p_half_q: float = field(init=False)  # half a position code [rad]
+    v_half_q: float = field(init=False)  # half a velocity code [rad/s]
     fb_sync: int = -1
     p: float = 0.0
     vel: float = 0.0
@@ -346,6 +348,8 @@ class _Motor:
         self.cmd = can.Message(arbitration_id=j.node_id, data=bytearray(8),
                                is_extended_id=False)
         self.t_half_q = 0.5 * mit.quantum(self.limits, "t_nm")
+        self.p_half_q = 0.5 * mit.quantum(self.limits, "p_rad")
+        self.v_half_q = 0.5 * mit.quantum(self.limits, "v_rad_s")
         # round-to-nearest coding (below): the value coded stays within the joint's limit
         self.t_max = min(j.torque_limit_nm / j.gear_ratio, self.limits.t_max_nm) \
             - self.t_half_q
@@ -363,6 +367,22 @@ class _Motor:
         t = tau_joint / (j.direction * j.gear_ratio)
         t = self.t_max if t > self.t_max else (-self.t_max if t < -self.t_max else t)
         return mit.pack_command(0.0, 0.0, 0.0, 0.0, t + self.t_half_q, self.limits)
+
+    def command_local(self, tau_joint: float, kp_joint: float, kd_joint: float) -> bytes:
+        """The MIT frame for joint torque `tau_joint` with local joint gains kp [N·m/rad],
+        kd [N·m·s/rad] (finite, >= 0) around the motor's latest reply: p_des, v_des =
+        that reply's position and velocity (the same 16- and 12-bit grids, coded to the
+        nearest code, so exactly them), kp, kd at the motor = joint / gear² (clamped to
+        the model's range, truncated: never above what was asked), τ_ff as `command`.
+        At the replied state the motor's torque is τ_ff; off it, the gains act."""
+        j = self.joint
+        lim = self.limits
+        g2 = j.gear_ratio * j.gear_ratio
+        t = tau_joint / (j.direction * j.gear_ratio)
+        t = self.t_max if t > self.t_max else (-self.t_max if t < -self.t_max else t)
+        return mit.pack_command(self.p + self.p_half_q, self.vel + self.v_half_q,
+                                min(kp_joint / g2, lim.kp_max), min(kd_joint / g2, lim.kd_max),
+                                t + self.t_half_q, lim)
 
 
 @dataclass(eq=False)
@@ -455,6 +475,9 @@ class CanBackend(Backend):
             raise ValueError("heartbeat_timeout_s must be above heartbeat_period_s and at "
                              f"most 65.535 s, got {heartbeat_timeout_s!r}")
         self.config = config
+        #: the config's `ak_local_gains`, when it has AK motors (see `_write_local`)
+        self.supports_local_gains = bool(config.ak_local_gains) and any(
+            j.protocol == "ak_mit" for j in config.joints)
         #: the servo fits its torque into these (the config's limits, at most the model's)
         self.torque_limits_nm = np.array(config.torque_limits_nm)
         self.lockstep = bool(lockstep)
@@ -968,6 +991,15 @@ class CanBackend(Backend):
 
     # ------------------------------------------------------------------ write
     def _write(self, tau: np.ndarray, brake: bool) -> None:
+        self._cycle(tau, brake, None)
+
+    def _write_local(self, tau: np.ndarray, kp: np.ndarray, kd: np.ndarray) -> None:
+        """`_write` with the brake released and local joint gains on the AK motors
+        (`_Motor.command_local`); CiA 402 drives get their torque as always."""
+        self._cycle(tau, False, (kp.tolist(), kd.tolist()))
+
+    def _cycle(self, tau: np.ndarray, brake: bool,
+               gains: tuple[list[float], list[float]] | None) -> None:
         n = self.robot.nv
         try:
             tl = [float(x) for x in tau]
@@ -979,6 +1011,10 @@ class CanBackend(Backend):
         latched = self._fault is not None
         if latched:
             tl, brake = [0.0] * n, True
+        if brake:
+            gains = None
+        elif gains is not None:
+            self.stats["local_gain_cycles"] += 1
         cw = CW_SWITCH_ON if brake else CW_ENABLE
         self._syncs += 1
         send = self._send
@@ -998,7 +1034,11 @@ class CanBackend(Backend):
                 if d.vel_next == sc:
                     pending.add(d.tpdo2_cob)
             for m in b.motors:
-                m.cmd.data[:] = m.command(0.0 if brake else tl[m.joint.index])
+                i = m.joint.index
+                if gains is None:
+                    m.cmd.data[:] = m.command(0.0 if brake else tl[i])
+                else:
+                    m.cmd.data[:] = m.command_local(tl[i], gains[0][i], gains[1][i])
                 send(b, m.cmd)
                 pending.add(_AK_KEY | m.joint.node_id)
             for s in b.sensors:

@@ -360,7 +360,7 @@ def any_field(draw):
         return Spring(draw(vec), draw(pos), draw(st.floats(0, 50)), draw(vec),
                       draw(finite), draw(st.one_of(st.just(math.inf), st.floats(1, 100))),
                       draw(st.one_of(st.just(math.inf), st.floats(0.01, 10))),
-                      draw(st.one_of(st.just(0.0), st.floats(0, 1))))
+                      draw(st.one_of(st.just(0.0), st.floats(0, 1))), draw(st.booleans()))
     if kind == 1:
         return Damper(draw(st.floats(0, 100)))
     if kind == 2:
@@ -400,13 +400,35 @@ def test_pack_unpack_round_trip_preserves_fields_and_forces(items, x, v, t):
 
 
 def test_new_parameters_survive_packing():
-    fs = (Spring((0.1, 0.2, 0.3), 300.0, 5.0, (0.01, 0.0, 0.0), 1.0, 30.0, 4.0, 0.015)
+    fs = (Spring((0.1, 0.2, 0.3), 300.0, 5.0, (0.01, 0.0, 0.0), 1.0, 30.0, 4.0, 0.015, True)
           + ErrorAugmentation((0.1, 0.0, 0.0), (0.4, 0.1, 0.0), 150.0, 12.0, 0.004, 0.03))
     back = unpack_fields(pack_fields(fs))
     assert back.fields == fs.fields  # frozen dataclasses: every parameter equal
     assert all(len(f.pack()) <= SLOT_FLOATS - 1 for f in fs.fields)
     x, v = (0.25, 0.03, 0.01), (0.1, -0.1, 0.0)
     assert back.force(x, v, 2.0) == fs.force(x, v, 2.0)
+
+
+def test_local_springs_report_their_gains_where_the_force_grows() -> None:
+    """`Spring(local=True)`: (k, b) where the plain law acts; (0, 0) in the dead band,
+    while the cap holds the force, and for an ordinary spring; a set sums its local
+    springs and is None without any."""
+    x, v = (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)
+    s = Spring((0.01, 0.0, 0.0), 800.0, 40.0, local=True)
+    assert s.local_gains(x, v, 0.0) == (800.0, 40.0)
+    assert s.force(x, v, 0.0) == Spring((0.01, 0.0, 0.0), 800.0, 40.0).force(x, v, 0.0)
+    assert Spring((0.01, 0.0, 0.0), 800.0, 40.0).local_gains(x, v, 0.0) == (0.0, 0.0)
+    capped = Spring((0.1, 0.0, 0.0), 800.0, 40.0, max_force_n=20.0, local=True)
+    assert capped.local_gains(x, v, 0.0) == (0.0, 0.0)  # 80 N asked, 20 N given
+    assert capped.local_gains((0.09, 0.0, 0.0), v, 0.0) == (800.0, 40.0)  # 8 N
+    band = Spring((0.01, 0.0, 0.0), 800.0, 40.0, dead_band_m=0.02, local=True)
+    assert band.local_gains(x, v, 0.0) == (0.0, 0.0)
+    assert band.local_gains((-0.02, 0.0, 0.0), v, 0.0) == (800.0, 40.0)
+    fs = s + Spring(Z, 200.0, 10.0, local=True) + Spring(Z, 500.0) + Damper(5.0)
+    assert fs.local_gains(x, v, 0.0) == (1000.0, 50.0)
+    assert FieldSet((Spring(Z, 500.0), Damper(5.0))).local_gains(x, v, 0.0) is None
+    with pytest.raises(ValueError, match="Spring.local must be True or False"):
+        Spring(Z, 100.0, local=2)
 
 
 def test_a_field_too_big_for_its_slot_is_refused_when_packed():

@@ -257,3 +257,87 @@ def test_fields_sent_every_frame_converge_without_steps(robot):
     assert fx[-1] == pytest.approx(expected[-1], abs=0.2)  # arrived at the newest field
     assert np.linalg.norm(s.position - goal) < 2e-3
     assert np.max(np.abs(np.diff(fx))) < 0.3  # never a step: ≤ 0.3 N per 1 ms tick
+
+
+class _LocalSim(SimBackend):
+    """The simulator with the local-gains capability, recording what each write got."""
+
+    supports_local_gains = True
+
+    def __init__(self, robot, **kw):
+        super().__init__(robot, **kw)
+        self.calls: list[tuple[np.ndarray, np.ndarray, np.ndarray] | None] = []
+
+    def _write(self, tau, brake):
+        self.calls.append(None)
+        super()._write(tau, brake)
+
+    def _write_local(self, tau, kp, kd):
+        self.calls.append((np.array(tau), kp.copy(), kd.copy()))
+        super()._write(tau, False)
+
+
+def test_local_gains_are_the_diagonal_of_the_springs_joint_stiffness(robot):
+    """kp = g·k·diag(JᵀJ), kd = g·b·diag(JᵀJ) for a `Spring(local=True)` (k = 800 N/m,
+    b = 40 N·s/m) on a backend with the capability; the torque is the one without them."""
+    backend = _LocalSim(robot, seed=0)
+    plain = LockstepDriver(SimBackend(robot, seed=0)).open()
+    d = LockstepDriver(backend).open()
+    x0 = robot.fk(robot.q_home)
+    for drv, local in ((d, True), (plain, False)):
+        drv.set_field(GravityCompensation() + Spring(tuple(x0 + [0.0, 0.02, 0.0]), 800.0,
+                                                     40.0, local=local))
+    for _ in range(300):
+        d.keepalive()
+        plain.keepalive()
+        s, sp = d.step(1), plain.step(1)
+        assert np.array_equal(s.tau, sp.tau)
+    tau, kp, kd = backend.calls[-1]
+    J = robot.jacobian(d.core.q)
+    jj = (J * J).sum(axis=0)
+    assert d.core.gain == 1.0
+    assert np.allclose(kp, 800.0 * jj, rtol=1e-12) and np.allclose(kd, 40.0 * jj, rtol=1e-12)
+    assert kp.min() > 0.0
+    assert np.array_equal(tau, d.core.tau)
+    plain.close()
+    d.close()
+
+
+def test_no_local_gains_without_a_local_spring_with_the_brake_or_when_fitting(robot):
+    backend = _LocalSim(robot, seed=0)
+    d = LockstepDriver(backend).open()
+    d.step(5)  # braked until a field arrives
+    assert backend.calls and all(c is None for c in backend.calls)
+    d.set_field(GravityCompensation() + Spring(tuple(robot.fk(robot.q_home)), 500.0))
+    d.step(20)
+    assert all(c is None for c in backend.calls)
+    d.close()
+    weak = load_robot("rehab3d")
+    g = weak.gravity_with_arm(weak.q_home)
+    weak.tau_max = np.array([60.0, g[1] + 8.0, g[2] + 8.0])  # 8 N·m of headroom
+    backend = _LocalSim(weak, seed=0)
+    d = LockstepDriver(backend).open()
+    d.set_field(GravityCompensation() + ConstantForce((0.0, 0.0, 60.0))
+                + Spring(tuple(weak.fk(weak.q_home)), 500.0, local=True))
+    for _ in range(150):
+        d.step(1)
+        fitted = any(abs(a) > b - 1e-9 for a, b in zip(d.core.tau, weak.tau_max, strict=True))
+        assert (backend.calls[-1] is None) == fitted or d.core.gain < 1.0
+    assert d.core.saturated_ticks > 50 and backend.calls[-1] is None
+    d.close()
+
+
+def test_a_backend_without_the_capability_ignores_local_gains_and_bad_ones_are_refused(
+        robot):
+    sim = SimBackend(robot, seed=0).open()
+    sim.write(np.zeros(3), False, (np.ones(3), np.ones(3)))  # ignored: plain write
+    assert sim.local_gains_refused == 0
+    local = _LocalSim(robot, seed=0).open()
+    for bad in ((np.full(3, np.nan), np.ones(3)), (-np.ones(3), np.ones(3)),
+                (np.ones(2), np.ones(2)), (np.ones(3), np.full(3, np.inf))):
+        local.write(np.zeros(3), False, bad)
+    assert local.local_gains_refused == 4 and local.calls == [None] * 4
+    local.write(np.zeros(3), True, (np.ones(3), np.ones(3)))  # braked: never local
+    assert local.calls[-1] is None and local.local_gains_refused == 4
+    sim.close()
+    local.close()

@@ -180,6 +180,26 @@ def test_a_refused_request_opens_no_device(app: App, payload, message) -> None:
     assert r["passive"] is None and message in r["error"]
 
 
+@pytest.mark.timeout(120)
+def test_the_passive_task_runs_on_the_apps_device(app: App) -> None:
+    """With `--device can-emu` the passive task runs over the emulated CAN bus (the same
+    completion as the headless can-emu run); with real drives (`--device can`) it is
+    refused with the reason instead of showing a simulated arm."""
+    headless, _ = run_headless_passive(PassiveParams(**LINE), "rehab3d", "healthy", seed=0,
+                                       device="can-emu")
+    app.device = "can-emu"
+    scene = enter(app, {**LINE, "patient": "healthy"})
+    assert type(scene.driver.backend).__name__ == "EmulatedCanBackend"
+    run_to_end(app, scene)
+    assert scene.run.state == "finished"
+    assert scene.run.completion_time_s == headless["completion_time_s"]
+    key(app, pygame.K_ESCAPE)
+    app.device = "can"
+    scene = enter(app, {**LINE, "patient": "healthy"})
+    assert scene.run is None and scene.driver is None
+    assert "passive mode runs on sim, can-emu, not 'can'" in scene.error
+
+
 def test_passive_params_from_fields() -> None:
     p = passive_params({"path": "square", "size_m": 0.2, "period_s": 16, "game": "x",
                         "centre_m": [0.0, 0.68, 0.0]})

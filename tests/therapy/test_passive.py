@@ -151,3 +151,18 @@ def test_with_the_spasm_the_tracking_still_beats_the_paper():
     r, _ = run("healthy;spasm:at=12.3,for=8.3,force=70")
     assert r.completion_time_s == pytest.approx(64.0, abs=0.5)
     assert r.max_joint_error_deg[1] < 0.48 and r.max_joint_error_deg[2] < 0.22
+
+
+def test_passive_mode_runs_on_the_lockstep_devices_only():
+    """The tracking spring is local (the AK motors render it in their own loop too); the
+    run needs a lockstep device: sim or can-emu; real hardware is refused with why."""
+    from device.fields import Spring
+    from therapy.passive import PASSIVE_DEVICES, _tracking_field, passive_backend
+
+    rob = load_robot("rehab3d")
+    field = _tracking_field(rob, SafetyConfig(), rob.fk(rob.q_home), np.zeros(3), 0.0)
+    assert [f.local for f in field.items() if isinstance(f, Spring)] == [True]
+    assert PASSIVE_DEVICES == ("sim", "can-emu")
+    assert type(passive_backend(rob, 0, "can-emu")).__name__ == "EmulatedCanBackend"
+    with pytest.raises(ValueError, match="passive mode runs on sim, can-emu, not 'can'"):
+        run_headless_passive(PassiveParams(), "rehab3d", "healthy", 0, device="can")

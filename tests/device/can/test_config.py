@@ -398,3 +398,13 @@ def test_unknown_bus_lookup() -> None:
     with pytest.raises(KeyError, match="buses: can0, can1"):
         config.bus("can5")
     assert config.joints_on("can5") == ()
+
+
+def test_ak_local_gains_is_a_boolean_for_ak_motors_only(tmp_path: Path) -> None:
+    assert load_config(CONFIG_DIR / "wrex5.toml").ak_local_gains is True
+    assert load_config(CONFIG_DIR / "rehab3d.toml").ak_local_gains is False  # default
+    data = shipped("rehab3d.toml")
+    data["ak_local_gains"] = True
+    expect_error(tmp_path, data, "ak_local_gains: true needs ak_mit joints")
+    data["ak_local_gains"] = 1
+    expect_error(tmp_path, data, "ak_local_gains")

@@ -170,3 +170,77 @@ def test_the_servo_fits_torques_into_the_hardware_limits() -> None:
     limits = np.array([j.torque_limit_nm for j in backend.config.joints])
     assert np.array_equal(core.tau_max, np.minimum(rob.tau_max, limits))
     assert core.tau_max[1] < rob.tau_max[1]
+
+
+@pytest.mark.timeout(60)
+def test_ak_local_gains_reach_the_motors_around_their_latest_reply() -> None:
+    """rehab3d_ak.toml sets `ak_local_gains`: with a local spring every MIT command carries
+    kp, kd = the servo's joint gains / gear² and p_des, v_des = the motor's latest reply,
+    so the emulated motor's torque is the servo's torque up to the reply's quantisation
+    (kp·½ position code + kd·½ velocity code + one torque code); CiA 402 drives have none."""
+    from device.can import mit
+    from device.fields import GravityCompensation, Spring
+    from device.servo import LockstepDriver
+
+    assert not EmulatedCanBackend(load_robot("rehab3d"), "cia402").supports_local_gains
+    rob = load_robot("rehab3d")
+    backend = EmulatedCanBackend(rob, "ak_mit", seed=0)
+    assert backend.supports_local_gains
+    sent: list[tuple] = []  # per local write: the command, and the motors as they are
+    original = backend._write_local
+
+    def spy(tau, kp, kd):  # the emulator is idle here: it has applied the last command
+        motors = [(m, backend.emulator.drives[m.joint.node_id]) for m in backend.master._motors]
+        sent.append((tau.copy(), kp.copy(), kd.copy(),
+                     [(m.p, m.vel) for m, _ in motors],
+                     [(e.kp, e.kd, e.p_des, e.v_des, e.tau_m) for _, e in motors]))
+        original(tau, kp, kd)
+
+    backend._write_local = spy
+    with LockstepDriver(backend) as drv:
+        x0 = rob.fk(drv.read().q)
+        drv.set_field(GravityCompensation()
+                      + Spring(tuple(x0 + [0.0, 0.03, 0.0]), 800.0, 40.0, local=True))
+        for _ in range(600):
+            drv.keepalive()
+            drv.step(1)
+        assert drv.read().status == "ok"
+        motors = backend.master._motors
+        assert backend.master.stats["local_gain_cycles"] == len(sent) > 500
+    for prev, now in zip(sent, sent[1:], strict=False):
+        tau, kp_j, kd_j, replies, _ = prev
+        for m, (p, vel), (kp, kd, p_des, v_des, tau_m) in zip(motors, replies, now[4],
+                                                               strict=True):
+            lim, i = m.limits, m.joint.index
+            g = m.joint.gear_ratio
+            assert kp == pytest.approx(kp_j[i] / g**2, abs=mit.quantum(lim, "kp"))
+            assert kd == pytest.approx(kd_j[i] / g**2, abs=mit.quantum(lim, "kd"))
+            assert kp <= kp_j[i] / g**2 + 1e-12 and kd <= kd_j[i] / g**2 + 1e-12
+            assert p_des == pytest.approx(p, abs=1e-9) and v_des == pytest.approx(vel, abs=1e-9)
+            bound = g * (kp * mit.quantum(lim, "p_rad") + kd * mit.quantum(lim, "v_rad_s")
+                         + mit.quantum(lim, "t_nm"))
+            assert abs(tau_m * m.joint.direction * g - tau[i]) <= bound + 1e-9
+    assert max(k.max() for _, k, _, _, _ in sent) > 10.0  # N·m/rad at the joint
+
+
+@pytest.mark.timeout(120)
+def test_passive_mode_over_the_emulated_ak_motors_with_local_gains_matches_the_sim() -> None:
+    """Seed 000's passive circle (16 s) on rehab3d's AK motors with local gains: the same
+    completion time as on the simulator and the path error within 0.2 mm of it."""
+    from device.servo import LockstepDriver
+    from device.sim import SimBackend
+    from therapy.passive import PassiveParams, passive_patient, run_passive
+
+    rob = load_robot("rehab3d")
+    out = {}
+    for kind, backend in (("sim", SimBackend(rob, seed=0)),
+                          ("ak", EmulatedCanBackend(rob, "ak_mit", seed=0))):
+        vp = passive_patient("healthy", rob, 0, backend.grip_full_scale_n)
+        with LockstepDriver(backend) as drv:
+            out[kind] = run_passive(PassiveParams(period_s=16.0), drv, vp).to_dict()
+            if kind == "ak":
+                assert backend.master.stats["local_gain_cycles"] > 15000
+    assert out["ak"]["completion_time_s"] == out["sim"]["completion_time_s"] == 16.0
+    assert out["ak"]["max_path_error_mm"] == pytest.approx(out["sim"]["max_path_error_mm"],
+                                                           abs=0.2)
+    assert not out["ak"]["stops"]
