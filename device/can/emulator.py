@@ -421,7 +421,8 @@ def motor_configs(robot: Robot, config: Any = None,
 class EmulatedPlant(SimBackend):
     """`SimBackend` with one brake per joint (each emulated drive has its own): a joint
     whose brake engages is held where it was at that moment; a released joint feels no
-    brake torque. `_write(tau, brake)` (the Backend interface) brakes all or none."""
+    brake torque; with every brake engaged on a plant at rest the brakes hold it still
+    (`_held_at_rest`). `_write(tau, brake)` (the Backend interface) brakes all or none."""
 
     def __init__(self, robot: Robot, **options: Any) -> None:
         super().__init__(robot, **options)
@@ -442,10 +443,27 @@ class EmulatedPlant(SimBackend):
             self.brake = any(mask)
             self.brake_holding = np.where(np.array(mask), self._holding_full, 0.0)
         self.tau_cmd = np.asarray(tau, dtype=float)
+        if all(mask) and self._held_at_rest():
+            self.t += self.dt_s
+            return
         h = self.dt_s / self.substeps
         for _ in range(self.substeps):
             self._substep(h)
         self.t += self.dt_s
+
+    def _held_at_rest(self) -> bool:
+        """Every brake engaged on a plant at rest where they engaged, and the static load
+        (gravity, the hand, the command) within every brake's holding torque: the
+        brakes' static friction holds it still, as a real holding brake does (the
+        simulator's brake is a 15 Hz spring-damper, which would let the arm sag ~1 mm
+        and start the session moving after the drives' braked bring-up cycles)."""
+        if self.v.any() or not np.array_equal(self.q, self.brake_anchor):
+            return False
+        import pinocchio as pin
+
+        load = pin.computeGeneralizedGravity(self.model, self.data, self.q) \
+            - self._held_torque(self.q, self.v)
+        return bool(np.all(np.abs(load) <= self.brake_holding))
 
     def _write(self, tau: np.ndarray, brake: bool) -> None:
         self.write_joints(tau, (bool(brake),) * self.robot.nv)

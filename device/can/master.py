@@ -33,12 +33,14 @@ with a `CanBackendError` naming the bus, node and joint, and the state it got st
    (type 1), TPDO2 = 0x606C velocity (type 10: every 10th SYNC), every other PDO
    disabled; 0x1006 = the servo period [µs]; 0x1016:1 = (master id << 16) | consumer
    time, 0x1017 = drive heartbeat, 0x6007 = 1 (fault on abort connection); NMT start.
-   Sensors (force, grip): NMT start only (their one TPDO is theirs to configure).
+   Sensors (force, grip): NMT start only (their one TPDO is theirs to configure). Buses
+   carrying drives come first in every cycle, sensor-only buses last.
 2. CiA 402 state machine through RPDO1 + SYNC, reading the statusword in TPDO1: a
    FAULT gets one fault reset (controlword 0x00 then 0x80; an operator opening the
-   device is the deliberate act a fault reset needs), then 0x06 → 0x07 → 0x0F until
-   OPERATION ENABLED. Then one braked cycle (see brake below) whose feedback the first
-   `_read` collects.
+   device is the deliberate act a fault reset needs), then 0x06 → 0x07 until SWITCHED
+   ON (braked, see brake below); its last cycle's feedback is what the first `_read`
+   collects. OPERATION ENABLED comes with the first unbraked `_write` (0x0F and that
+   cycle's torque in one RPDO): never a released brake with zero torque.
 3. AK motors: ENTER_MOTOR_MODE to each, wait for its reply, then one zero command.
 
 **Master heartbeat and SYNC.** canopen has no master heartbeat producer: `_write` sends
@@ -66,6 +68,14 @@ frame ever asks for more). What `brake` means per protocol:
   SWITCHED ON — power stage off, holding brake engaged) with target torque 0;
   `brake=False` sends 0x0F (enable operation: OPERATION ENABLED, brake released).
 - AK MIT: kp = kd = 0, τ = 0 (the motor has no brake: this is limp, not held).
+
+AK torque commands are pure torque (p_des = v_des = kp = kd = 0). With the config's
+`ak_local_gains` the backend `supports_local_gains`: `write(tau, False, (kp, kd))` (the
+servo's passive-mode tracking spring, `device.servo`) sends each AK motor kp/gear²,
+kd/gear² (clamped to the model's range) around p_des, v_des = its latest reply (exactly:
+same code grids), τ_ff as above — at the replied state the motor's torque is the
+servo's; CiA 402 drives get their torque as always. If the master then falls silent,
+the motor holds that last position with kp until its CAN timeout (0.1 s) makes it limp.
 
 A non-finite torque (or a vector of the wrong size) is never sent: the whole command
 becomes zero torque with the brake, counted in `stats["nonfinite_torque"]`.
@@ -743,7 +753,12 @@ class CanBackend(Backend):
             node.sdo[0x1800 + n - 1][1].raw = 0xC0000000 | (0x080 + 0x100 * n + nid)
 
     def _enable_all(self) -> None:
-        """The CiA 402 state machine of every drive to OPERATION ENABLED (bounded)."""
+        """The CiA 402 state machine of every drive to SWITCHED ON (bounded): ready, power
+        stage on, brake engaged. OPERATION ENABLED comes with the servo's first unbraked
+        write, whose RPDO carries the enable and that cycle's torque together: enabling
+        here, with zero torque, would release the brakes for a cycle and let the arm sag
+        under gravity (measured on the emulated rehab3d: 2 cm/s at the handle after the
+        release cycle, 3.8 mm of drift 0.2 s later under gravity compensation)."""
         drives = [(b, d) for b in self.buses for d in b.drives]
         if not drives:
             return
@@ -773,8 +788,8 @@ class CanBackend(Backend):
                 nxt = {"NOT READY TO SWITCH ON": CW_DISABLE_VOLTAGE,
                        "SWITCH ON DISABLED": CW_SHUTDOWN,
                        "READY TO SWITCH ON": CW_SWITCH_ON,
-                       "SWITCHED ON": CW_ENABLE,
-                       "OPERATION ENABLED": CW_ENABLE,
+                       "SWITCHED ON": CW_SWITCH_ON,
+                       "OPERATION ENABLED": CW_SWITCH_ON,  # transition 5: brake again
                        "QUICK STOP ACTIVE": CW_DISABLE_VOLTAGE}.get(state)
                 if state in ("FAULT", "FAULT REACTION ACTIVE"):
                     # fault reset is a rising edge of bit 7: 0x00, 0x80, 0x00, ...
@@ -783,14 +798,14 @@ class CanBackend(Backend):
                         reset_logged.add(d.joint.node_id)
                         self.bringup_log.append(f"{b.name}: {d.label} was in {state} "
                                                 f"(statusword 0x{sw:04X}); fault reset")
-                if state != "OPERATION ENABLED":
+                if state != "SWITCHED ON":
                     done = False
                     if now > deadline:
                         hint = ("; motor power off (statusword bit 4 clear: hard-wired "
                                 "emergency stop?)" if not sw & SW_VOLTAGE_ENABLED else "")
                         raise self._fail(b, f"{d.label}: stuck in {state} (statusword "
                                             f"0x{sw:04X}) for {self.bringup_timeout_s:g} s "
-                                            f"on the way to OPERATION ENABLED{hint}",
+                                            f"on the way to SWITCHED ON{hint}",
                                             d.joint.node_id)
                 cw[id(d)] = nxt if nxt is not None else CW_DISABLE_VOLTAGE
             if done:

@@ -14,13 +14,14 @@ from device.robots import load_robot
 from game.session import run_headless_session
 
 #: tolerances of can-emu against sim (measured: shelves 30 s, moderate, seed 0, sim vs
-#: can-emu: rehab3d score 60 vs 60, 6 vs 6 successes of 7 trials, mean movement time
-#: 3.20 vs 3.49 s; exo5 30 vs 30, 3 vs 3 of 4, 5.75 vs 5.75 s; wrex5 60 vs 60, 6 vs 6 of
-#: 7, 3.40 vs 3.40 s): the bus adds one servo period of delay, 1 ‰ torque quantisation
-#: and a filtered velocity
+#: can-emu: rehab3d score 60 vs 60, 6 vs 6 successes of 7 trials; exo5 30 vs 40, 3 vs 4
+#: of 4 vs 5 — its 4th reach ends 1.4 s before the session's end over CAN and is cut by
+#: it on the simulator —; wrex5 60 vs 60, 6 vs 6 of 7; the movement time of every reach
+#: that succeeded in both within 1.3 %, 33 ms): the bus adds one servo period of delay,
+#: torque, position and velocity quantisation and a filtered velocity
 SCORE_TOL = 10
 SUCCESS_TOL = 1
-MOVEMENT_TIME_REL = 0.25
+MOVEMENT_TIME_REL = 0.05
 
 
 @pytest.mark.timeout(120)
@@ -37,8 +38,12 @@ def test_a_headless_session_over_the_emulated_bus_matches_the_simulator(robot: s
     assert abs(emu["score"] - sim["score"]) <= SCORE_TOL
     assert abs(emu["successes"] - sim["successes"]) <= SUCCESS_TOL
     assert abs(len(emu["trials"]) - len(sim["trials"])) <= 1
-    mt = [np.mean([t["movement_time_s"] for t in r["trials"]]) for r in (sim, emu)]
-    assert mt[1] == pytest.approx(mt[0], rel=MOVEMENT_TIME_REL)
+    pairs = [(a["movement_time_s"], b["movement_time_s"])
+             for a, b in zip(sim["trials"], emu["trials"], strict=False)
+             if a["success"] and b["success"]]
+    assert len(pairs) >= 3
+    for mt_sim, mt_emu in pairs:  # reach by reach
+        assert mt_emu == pytest.approx(mt_sim, rel=MOVEMENT_TIME_REL)
     assert emu["sim_time_s"] == pytest.approx(sim["sim_time_s"], abs=1e-6)
     assert threading.active_count() == threads  # emulator and master threads ended
 
