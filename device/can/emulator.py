@@ -159,6 +159,33 @@ import can
 import numpy as np
 
 from device.backend import BackendError, HumanInput
+from device.can.cia402 import (
+    FAULT,
+    FAULT_REACTION_ACTIVE,
+    MODE_CST,
+    MODE_NONE,
+    NMT_BOOT,
+    NMT_ENTER_PREOP,
+    NMT_OPERATIONAL,
+    NMT_PREOP,
+    NMT_RESET_COMM,
+    NMT_RESET_NODE,
+    NMT_START,
+    NMT_STOP,
+    NMT_STOPPED,
+    NOT_READY,
+    OPERATION_ENABLED,
+    QUICK_STOP_ACTIVE,
+    READY_TO_SWITCH_ON,
+    STATE_NAMES,
+    STATUS_BITS,
+    SW_FOLLOWS,
+    SW_INTERNAL_LIMIT,
+    SW_REMOTE,
+    SW_VOLTAGE_ENABLED,
+    SWITCH_ON_DISABLED,
+    SWITCHED_ON,
+)
 from device.can.mit import REPLY_CAN_ID
 from device.robots.base import Robot
 from device.sim.simulator import SimBackend
@@ -191,9 +218,6 @@ _SDO_MAX_BYTES = 256
 #: A quick stop with option 1/2 completes below this joint speed [rad/s].
 _STOPPED_RAD_S = 0.01
 
-# NMT states (heartbeat codes) and commands.
-NMT_BOOT, NMT_STOPPED, NMT_OPERATIONAL, NMT_PREOP = 0x00, 0x04, 0x05, 0x7F
-NMT_START, NMT_STOP, NMT_ENTER_PREOP, NMT_RESET_NODE, NMT_RESET_COMM = 0x01, 0x02, 0x80, 0x81, 0x82
 
 # SDO abort codes (CiA 301).
 ABORT_TOGGLE = 0x05030000
@@ -218,15 +242,7 @@ EMCY_RESET = 0x0000
 EMCY_COMMUNICATION = 0x8100
 EMCY_HEARTBEAT = 0x8130
 
-# CiA 402 states and their statusword bits 0-6 (bit 4 "voltage enabled" is added apart).
-NOT_READY, SWITCH_ON_DISABLED, READY_TO_SWITCH_ON, SWITCHED_ON = 0, 1, 2, 3
-OPERATION_ENABLED, QUICK_STOP_ACTIVE, FAULT_REACTION_ACTIVE, FAULT = 4, 5, 6, 7
-STATE_NAMES = ("NOT READY TO SWITCH ON", "SWITCH ON DISABLED", "READY TO SWITCH ON",
-               "SWITCHED ON", "OPERATION ENABLED", "QUICK STOP ACTIVE",
-               "FAULT REACTION ACTIVE", "FAULT")
-_STATUS_BITS = (0x0000, 0x0040, 0x0021, 0x0023, 0x0027, 0x0007, 0x000F, 0x0008)
-SW_VOLTAGE_ENABLED, SW_REMOTE, SW_INTERNAL_LIMIT, SW_FOLLOWS = 0x0010, 0x0200, 0x0800, 0x1000
-MODE_NONE, MODE_CST = 0, 10
+# NMT, CiA 402 states, statusword bits and modes: device.can.cia402.
 _QUICK_STOP_OPTIONS = (0, 1, 2, 5, 6)
 
 _TWO_PI = 2.0 * math.pi
@@ -681,7 +697,7 @@ class Cia402Drive:
         return fn() if fn is not None else self.values[(index, sub)]
 
     def statusword(self) -> int:
-        sw = _STATUS_BITS[self.state] | SW_REMOTE
+        sw = STATUS_BITS[self.state] | SW_REMOTE
         if self.emu.powered:
             sw |= SW_VOLTAGE_ENABLED
         if self.state == OPERATION_ENABLED and self._applies_torque():

@@ -165,6 +165,20 @@ import numpy as np
 
 from device.backend import Backend, BackendError, Sensors
 from device.can import mit
+from device.can.cia402 import (
+    CW_DISABLE_VOLTAGE,
+    CW_ENABLE,
+    CW_FAULT_RESET,
+    CW_SHUTDOWN,
+    CW_SWITCH_ON,
+    MODE_CST,
+    NMT_ENTER_PREOP,
+    NMT_RESET_COMM,
+    NMT_START,
+    NMT_STATE_NAMES,
+    SW_VOLTAGE_ENABLED,
+    state_name,
+)
 from device.can.config import (
     GRIP_FULL_SCALE_N,
     BusConfig,
@@ -195,17 +209,7 @@ HARDWARE_WAIT_PERIODS = 0.5
 #: a drive velocity above this many times the joint's speed limit is not a reading
 VELOCITY_IMPLAUSIBLE = 100.0
 
-# CiA 402 controlwords and statusword masks (CiA 402; REFERENCES.md "## CAN").
-CW_DISABLE_VOLTAGE, CW_SHUTDOWN, CW_SWITCH_ON, CW_ENABLE, CW_FAULT_RESET = 0x00, 0x06, 0x07, \
-    0x0F, 0x80
-SW_VOLTAGE_ENABLED = 0x0010
-_STATES = (("NOT READY TO SWITCH ON", 0x4F, 0x00), ("SWITCH ON DISABLED", 0x4F, 0x40),
-           ("READY TO SWITCH ON", 0x6F, 0x21), ("SWITCHED ON", 0x6F, 0x23),
-           ("OPERATION ENABLED", 0x6F, 0x27), ("QUICK STOP ACTIVE", 0x6F, 0x07),
-           ("FAULT REACTION ACTIVE", 0x4F, 0x0F), ("FAULT", 0x4F, 0x08))
-MODE_CST = 10
-NMT_START, NMT_STOP, NMT_PREOP, NMT_RESET_COMM = 0x01, 0x02, 0x80, 0x82
-_NMT_STATES = {0x00: "BOOT-UP", 0x04: "STOPPED", 0x05: "OPERATIONAL", 0x7F: "PRE-OPERATIONAL"}
+# CiA 301 / 402 constants and the statusword decoding: device.can.cia402.
 
 _RPDO = struct.Struct("<Hh")      # controlword, target torque [‰]
 _TPDO1 = struct.Struct("<Hih")    # statusword, position actual [inc], torque actual [‰]
@@ -216,14 +220,6 @@ _INT16_MAX = 32767
 AK_REPLY_ID = mit.REPLY_CAN_ID
 _AK_KEY = 0x10000                 # pending-set key of an AK reply: _AK_KEY | motor id
 _TWO_PI = 2.0 * math.pi
-
-
-def state_name(statusword: int) -> str:
-    """The CiA 402 state a statusword shows."""
-    for name, mask, value in _STATES:
-        if statusword & mask == value:
-            return name
-    return "UNKNOWN"
 
 
 class CanBackendError(BackendError):
@@ -1153,7 +1149,7 @@ class CanBackend(Backend):
                 node, state = b.nmt_bad[0]
                 self._latch(CanBackendError(
                     f"CAN bus {b.name!r}: node {node}{self._joint_of(b, node)} reports NMT "
-                    f"state {_NMT_STATES.get(state, hex(state))} (reset or stopped?)",
+                    f"state {NMT_STATE_NAMES.get(state, hex(state))} (reset or stopped?)",
                     status=Status.FAULT, detail=node, bus=b.name, node_id=node,
                     reason=Reason.DRIVE_STATE))
                 return
@@ -1240,7 +1236,7 @@ class CanBackend(Backend):
                             is_extended_id=False))
                 for s in b.sensors:
                     self._quiet_send(bus, can.Message(
-                        arbitration_id=0x000, data=bytes((NMT_PREOP, s.cfg.node_id)),
+                        arbitration_id=0x000, data=bytes((NMT_ENTER_PREOP, s.cfg.node_id)),
                         is_extended_id=False))
                 for m in b.motors:
                     self._quiet_send(bus, can.Message(arbitration_id=m.joint.node_id,
