@@ -263,14 +263,24 @@ def test_calibrate_command_refuses_bad_arguments(tmp_path, capsys):
     (["--config", "assets/can/rehab3d.toml"], "it needs --device can"),
     (["--headless", "--device", "can", "--config", "assets/can/rehab3d.toml"],
      "window only"),
-    (["--mode", "passive", "--device", "can-emu"], "passive mode runs headless on the "
-                                                  "simulator"),
+    (["--mode", "passive", "--device", "can", "--config", "assets/can/rehab3d.toml"],
+     "window only"),
 ])
 def test_device_arguments_are_checked(argv, message, capsys):
     with pytest.raises(SystemExit) as e:
         main.main(argv)
     assert e.value.code == 2
     assert message in capsys.readouterr().err
+
+
+@pytest.mark.timeout(120)
+def test_passive_mode_runs_headless_over_the_emulated_bus(tmp_path, capsys):
+    out = tmp_path / "passive.json"
+    assert main.main(["--headless", "--mode", "passive", "--device", "can-emu", "--path",
+                      "line", "--size", "0.1", "--period", "4", "--json", str(out)]) == 0
+    assert "(over the emulated CAN bus)" in capsys.readouterr().out
+    data = json.loads(out.read_text())
+    assert data["device"] == "can-emu" and data["completion_time_s"] == 4.0
 
 
 def test_a_bad_hardware_config_names_the_file_and_key(tmp_path, capsys):
