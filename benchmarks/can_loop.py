@@ -5,8 +5,10 @@
 The servo core (gravity compensation and a spring on rehab3d) ticks on an absolute 1 ms
 deadline grid (sleep until 250 µs before, then spin) in the main thread; its backend is
 `device.can.emulated.EmulatedCanBackend`: each tick the master sends 3 RPDOs and a SYNC
-on a python-can virtual bus, the emulator thread steps the plant and answers with the
-drives' TPDOs, and the master waits for them. Reported:
+on the drives' python-can virtual bus and a SYNC on the sensors' bus, the emulator
+thread steps the plant and answers with the drives' TPDOs and the force and grip
+sensors' TPDOs, and the master waits for them (`--drives-only`: the drive bus alone, as
+rehab3d.toml without its sensors). Reported:
 
 - ticks, rate_hz, late_cycles (a tick that ended after the next deadline) and
   late_fraction;
@@ -22,6 +24,7 @@ drives' TPDOs, and the master waits for them. Reported:
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import platform
 import sys
@@ -42,9 +45,14 @@ PERIOD_S = 1e-3
 SPIN_S = 250e-6
 
 
-def run(seconds: float) -> dict:
+def run(seconds: float, drives_only: bool = False) -> dict:
     rob = load_robot("rehab3d")
     backend = EmulatedCanBackend(rob, "cia402", seed=0)
+    if drives_only:  # the drive bus alone: no sensor nodes, no second bus
+        cfg = backend.config
+        backend.config = dataclasses.replace(
+            cfg, buses=tuple(b for b in cfg.buses if cfg.joints_on(b.name)),
+            force_sensor=None, grip_sensor=None)
     backend.open()
     core = ServoCore(backend, None, PERIOD_S)
     x0 = default_workspace(rob).centre
@@ -109,6 +117,7 @@ def run(seconds: float) -> dict:
         else None,
         "feedback_age_us_max": round(float(fin.max()) * us, 1) if fin.size else None,
         "frames_per_s": round(frames / wall, 1),
+        "sensor_bus": not drives_only,
         "status": status,
     }
 
@@ -117,8 +126,10 @@ def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--seconds", type=float, default=10.0)
     p.add_argument("--json", help="write the figures here")
+    p.add_argument("--drives-only", action="store_true",
+                   help="the 3 drives' bus alone, without the force/grip sensor bus")
     args = p.parse_args()
-    out = run(args.seconds)
+    out = run(args.seconds, args.drives_only)
     print(json.dumps(out, indent=1))
     if args.json:
         Path(args.json).write_text(json.dumps(out, indent=1))
