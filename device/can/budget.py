@@ -51,8 +51,11 @@ IFS_BITS = 3
 FD_PAYLOADS = (0, 1, 2, 3, 4, 5, 6, 7, 8, 12, 16, 20, 24, 32, 48, 64)
 #: Data bit rate assumed for the "on CAN FD" hint of `check_bus_load` [bit/s].
 FD_HINT_DATA_BITRATE = 5_000_000
-#: Heartbeat producer time of every node, master included [s].
+#: Heartbeat producer time of every node but the master [s].
 HEARTBEAT_PERIOD_S = 0.1
+#: The master's heartbeat producer time [s] (`device.can.master` sends it; 10 ms so that
+#: the drives' 50 ms consumer timeout catches a silent master quickly).
+MASTER_HEARTBEAT_PERIOD_S = 0.010
 #: Bit-rate ranges accepted [bit/s].
 NOMINAL_BITRATE_RANGE = (10_000, 1_000_000)
 DATA_BITRATE_MAX = 16_000_000
@@ -189,9 +192,10 @@ def cia402_cycle(n_drives: int, fd: bool = False, velocity_every: int = 10) -> C
     per drive an RPDO (controlword + target torque, 4 bytes); on classical CAN TPDO1
     (statusword + position actual + torque actual, 8 bytes, every SYNC) and TPDO2
     (velocity actual, 4 bytes, every `velocity_every` SYNCs); on CAN FD one 12-byte TPDO
-    (statusword, position, velocity, torque) every SYNC. Heartbeats of the master and of
-    every drive (1 byte, every 100 ms) are `per_second` traffic. `n_drives` = 0 leaves the
-    SYNC and the master's heartbeat (a bus carrying only CANopen sensors)."""
+    (statusword, position, velocity, torque) every SYNC. Heartbeats (1 byte) of the
+    master (every 10 ms) and of every drive (every 100 ms) are `per_second` traffic.
+    `n_drives` = 0 leaves the SYNC and the master's heartbeat (a bus carrying only
+    CANopen sensors)."""
     if not (isinstance(n_drives, int) and 0 <= n_drives <= 127):
         raise BusBudgetError(f"n_drives must be an integer in 0..127, got {n_drives!r}")
     if not (isinstance(velocity_every, int) and 1 <= velocity_every <= 240):
@@ -204,7 +208,7 @@ def cia402_cycle(n_drives: int, fd: bool = False, velocity_every: int = 10) -> C
     node_hb = _heartbeats(1)
     return CycleFrames(
         frames=((0, 1.0),) + node * n_drives,
-        per_second=_heartbeats(1 + n_drives),
+        per_second=((1, 1.0 / MASTER_HEARTBEAT_PERIOD_S + n_drives / HEARTBEAT_PERIOD_S),),
         node_frames=node, node_per_second=node_hb, nodes=n_drives, node_kind="drive",
         fd_frames=None if fd else cia402_cycle(n_drives, fd=True, velocity_every=velocity_every),
     )

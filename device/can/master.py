@@ -55,9 +55,9 @@ servo loop's own 10 ms overrun stop, so on hardware the servo catches its own la
 first and the drive's watchdog is the backstop for a master that died (which would
 otherwise leave a CST drive applying the last target torque, as no SYNC comes to change
 it). In lockstep the default is 1 s (see the wait bound below). The master's
-heartbeat at 10 ms is more than the 100 ms `device.can.budget` assumes (+100 frames/s,
-~0.7 % of a 1 Mbit/s bus). One SYNC per `_write`, after the RPDOs. AK buses carry neither
-(the motors' own CAN timeout makes them limp when commands stop).
+heartbeat period is `device.can.budget.MASTER_HEARTBEAT_PERIOD_S`, which the bus budget
+counts (100 frames/s, 0.65 % of a 1 Mbit/s bus). One SYNC per `_write`, after the RPDOs.
+AK buses carry neither (the motors' own CAN timeout makes them limp when commands stop).
 
 **Commands (`_write(tau, brake)`).** Joint torque [N·m] → per drive the target torque
 0x6071 in per mille of 0x6076 at the motor, ``‰ = round(1000·τ/(direction·gear·rated))``,
@@ -164,7 +164,7 @@ import can
 import numpy as np
 
 from device.backend import Backend, BackendError, Sensors
-from device.can import mit
+from device.can import budget, mit
 from device.can.cia402 import (
     CW_DISABLE_VOLTAGE,
     CW_ENABLE,
@@ -196,7 +196,7 @@ __all__ = ["DEFAULT_EDS", "CanBackend", "CanBackendError", "emulator_motor_confi
 DEFAULT_EDS = Path(__file__).resolve().parents[2] / "assets" / "can" / "emulated_cia402.eds"
 
 MASTER_NODE_ID = 127
-HEARTBEAT_PERIOD_S = 0.010
+HEARTBEAT_PERIOD_S = budget.MASTER_HEARTBEAT_PERIOD_S
 HEARTBEAT_TIMEOUT_S = 0.050
 LOCKSTEP_HEARTBEAT_TIMEOUT_S = 1.0
 DRIVE_HEARTBEAT_S = 0.100

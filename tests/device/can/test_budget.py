@@ -111,7 +111,7 @@ def test_fd_faster_data_phase_fewer_bits(n: int, lo: int, hi: int) -> None:
 def test_cia402_cycle_shape() -> None:
     c = cia402_cycle(3)
     assert c.frames == ((0, 1.0),) + ((4, 1.0), (8, 1.0), (4, 0.1)) * 3
-    assert c.per_second == ((1, 40.0),)      # 4 heartbeats every 100 ms
+    assert c.per_second == ((1, 130.0),)     # the master's every 10 ms, 3 drives' every 100 ms
     assert c.nodes == 3 and not c.classical_only
     fd = cia402_cycle(3, fd=True)
     assert fd.frames == ((0, 1.0),) + ((4, 1.0), (12, 1.0)) * 3
@@ -147,21 +147,21 @@ def test_cycle_frames_validated() -> None:
 # ------------------------------------------------------------------------- bus loads
 def test_three_cia402_drives_fit_one_classical_bus() -> None:
     # per cycle: SYNC 55 + 3 × (RPDO 95 + TPDO1 135 + TPDO2 95 / 10) = 773.5 bits
-    # per second: 4 heartbeats × 10 × 65 bits = 2600 bits
+    # per second: heartbeats (65 bits) of the master 100 + 3 drives × 10 = 8450 bits
     load = check_bus_load(cia402_cycle(3), 1000, MBIT)
-    assert load == pytest.approx((773.5 * 1000 + 2600) / MBIT)
-    assert load == pytest.approx(0.776, abs=0.001)
+    assert load == pytest.approx((773.5 * 1000 + 8450) / MBIT)
+    assert load == pytest.approx(0.782, abs=0.001)
 
 
 def test_five_cia402_drives_refused() -> None:
     with pytest.raises(BusBudgetError) as err:
         check_bus_load(cia402_cycle(5), 1000, MBIT, what="can0")
     msg = str(err.value)
-    assert msg.startswith("can0: bus load 125.6% at 1000 Hz on 1 Mbit/s")
+    assert msg.startswith("can0: bus load 126.2% at 1000 Hz on 1 Mbit/s")
     assert "limit 80%" in msg
     assert "up to 630 Hz servo rate" in msg
     assert "3 of 5 drives at 1000 Hz (a second bus for the other 2)" in msg
-    assert "60.9% on CAN FD (1 Mbit/s nominal, 5 Mbit/s data)" in msg
+    assert "61.3% on CAN FD (1 Mbit/s nominal, 5 Mbit/s data)" in msg
 
 
 def test_ak_mit_loads() -> None:
@@ -181,11 +181,11 @@ def test_ak_mit_loads() -> None:
 
 def test_fd_bus_loads() -> None:
     assert bus_load(cia402_cycle(3, fd=True), 1000, MBIT, fd=True,
-                    data_bitrate=5 * MBIT) == pytest.approx(0.382, abs=0.001)
+                    data_bitrate=5 * MBIT) == pytest.approx(0.386, abs=0.001)
     assert check_bus_load(cia402_cycle(5, fd=True), 1000, MBIT, fd=True,
-                          data_bitrate=5 * MBIT) == pytest.approx(0.609, abs=0.001)
+                          data_bitrate=5 * MBIT) == pytest.approx(0.613, abs=0.001)
     # FD without bit-rate switching is worse than classical
-    with pytest.raises(BusBudgetError, match=r"95\.2% at 1000 Hz on 1 Mbit/s FD"):
+    with pytest.raises(BusBudgetError, match=r"95\.9% at 1000 Hz on 1 Mbit/s FD"):
         check_bus_load(cia402_cycle(3, fd=True), 1000, MBIT, fd=True)
     # AK motors stay classical frames on an FD bus
     assert bus_load(ak_mit_cycle(3), 1000, MBIT, fd=True,

@@ -112,7 +112,7 @@ def test_default_config_path_unknown_robot() -> None:
 def test_shipped_layouts_and_loads() -> None:
     rehab = load_config(CONFIG_DIR / "rehab3d.toml")
     assert [j.protocol for j in rehab.joints_on("can0")] == ["cia402"] * 3
-    assert rehab.bus_load("can0") == pytest.approx(0.7761)
+    assert rehab.bus_load("can0") == pytest.approx(0.78195)
     exo = load_config(CONFIG_DIR / "exo5.toml")
     assert [j.name for j in exo.joints_on("can0")] == ["shoulder1", "shoulder2", "shoulder3"]
     assert [j.name for j in exo.joints_on("can1")] == ["shoulder4", "elbow"]
@@ -150,7 +150,7 @@ def test_defaults_and_fd_bus(tmp_path: Path) -> None:
     config = load_config(write(tmp_path, data))
     assert config.servo_rate_hz == 1000 and config.feedback_timeout_periods == 3
     assert config.buses[0].fd and config.buses[0].data_bitrate == 5_000_000
-    assert config.bus_load("fd0") == pytest.approx(0.7072, abs=1e-4)  # 5 drives alone: 60.9 %
+    assert config.bus_load("fd0") == pytest.approx(0.7110, abs=1e-4)  # 5 drives alone: 61.3 %
 
 
 def test_same_node_id_on_two_buses_is_fine(tmp_path: Path) -> None:
@@ -353,7 +353,7 @@ def test_over_budget_bus(tmp_path: Path) -> None:
     for joint in data["joint"]:
         joint["bus"] = "can0"
     data["joint"][3]["node_id"] = 4
-    msg = expect_error(tmp_path, data, "bus[0] (can0): bus 'can0': bus load 125.6% at 1000 Hz "
+    msg = expect_error(tmp_path, data, "bus[0] (can0): bus 'can0': bus load 126.2% at 1000 Hz "
                                        "on 1 Mbit/s exceeds the limit 80%",
                        "up to 630 Hz", "3 of 5 drives at 1000 Hz", "on CAN FD")
     assert "second bus for the other 2" in msg
@@ -362,7 +362,7 @@ def test_over_budget_bus(tmp_path: Path) -> None:
 def test_sensors_push_a_bus_over_budget(tmp_path: Path) -> None:
     data = shipped(R)
     data["force_sensor"]["bus"] = "can0"
-    expect_error(tmp_path, data, "bus[0] (can0): bus 'can0': bus load 89.2%")
+    expect_error(tmp_path, data, "bus[0] (can0): bus 'can0': bus load 89.8%")
 
 
 def test_rate_too_high_for_the_bus(tmp_path: Path) -> None:
