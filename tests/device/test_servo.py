@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from device.backend import HumanInput
@@ -180,9 +180,12 @@ def test_switching_fields_cross_fades_instead_of_stepping(robot):
 
 @settings(max_examples=200, deadline=None)
 @given(st.integers(0, 10_000))
+@example(seed=7866)  # wrex5 near a singularity: cond(JJᵀ) = 3.9e9
 def test_null_space_torque_exerts_no_force_at_the_handle(seed):
     """J·τ_ns = 0 for any posture of a redundant robot, so the equivalent handle force
-    (JJᵀ)⁻¹J·τ_ns vanishes, while τ_ns itself is not zero away from home."""
+    (JJᵀ)⁻¹J·τ_ns vanishes, while τ_ns itself is not zero away from home. "0" to the
+    accuracy of the 3 × 3 solve: 1e-9 relative, or 16·ε·cond(JJᵀ)·|J|·|τ₀| near a
+    singularity (the worst of all 10 001 seeds is 0.03 of that bound)."""
     from device.servo import null_space_torque, posture_gains
 
     rob = load_robot("wrex5" if seed % 2 else "exo5")
@@ -192,7 +195,10 @@ def test_null_space_torque_exerts_no_force_at_the_handle(seed):
     J = rob.jacobian(q)
     k, d = posture_gains(rob)
     tau = null_space_torque(J, q, v, rob.q_home, k, d)
-    assert np.abs(J @ tau).max() < 1e-9 * max(1.0, np.abs(tau).max())
+    tau0 = k * (rob.q_home - q) - d * v
+    solve_error = 16 * np.finfo(float).eps * np.linalg.cond(J @ J.T) \
+        * np.linalg.norm(J) * np.linalg.norm(tau0)
+    assert np.abs(J @ tau).max() < max(1e-9 * max(1.0, np.abs(tau).max()), solve_error)
     assert np.linalg.norm(tau) > 1e-6
     J_singular = J.copy()
     J_singular[2] = J_singular[0]  # two handle directions the same: JJᵀ singular
