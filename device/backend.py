@@ -127,9 +127,9 @@ class Backend(ABC):
         `supports_local_gains` to add, in each joint's own loop, kp·(q_meas − q) +
         kd·(v_meas − v) around the joint state of its latest reading, so that at that
         state the joint torque is `tau` and the stiffness and damping act between two
-        servo ticks at the joint's own rate. Ignored with the brake, by backends without
-        the capability, and when not finite, non-negative values of the joints' count
-        (then counted in `local_gains_refused`: the plain torque is still safe)."""
+        servo ticks at the joint's own rate. Ignored with the brake and by backends
+        without the capability; refused (counted in `local_gains_refused`, the plain
+        torque written instead) unless both are finite, non-negative and one per joint."""
         if not self._is_open:
             raise BackendError(f"{type(self).__name__}: write on a closed backend")
         if local_gains is not None and not brake and self.supports_local_gains:

@@ -221,7 +221,7 @@ def run_headless_session(game: str, robot: str = "rehab3d", patient: str = "mode
     rob = load_robot(robot)
     if device == "sim":
         backend: Any = SimBackend(rob, seed=seed)
-    elif device == "can-emu":  # refuses a robot whose drives are on several buses
+    elif device == "can-emu":  # the CAN master against the emulated drives and sensors
         from device.can.emulated import EmulatedCanBackend
 
         backend = EmulatedCanBackend(rob, seed=seed)

@@ -78,8 +78,7 @@ def emulator_sensors(cfg: Any) -> list[Any]:
 class EmulatedCanBackend(Backend):
     """The master and the emulated drives and sensors of `robot` on virtual channels
     (see the module docstring). `protocol` is "cia402", "ak_mit" or None (the shipped
-    configuration's); `channel` the
-    prefix of the channel names (default: a fresh one)."""
+    configuration's); `channel` the prefix of the channel names (default: a fresh one)."""
 
     plant_runs_between_ticks = False
 
