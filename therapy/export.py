@@ -12,7 +12,10 @@ Identified export (``IDENTIFIED_COLUMNS``): the patient's id, display name and a
 side, the session id and its start time as stored, the session's robot and mode, the
 task ("game"), level and assist mode from the session's params (empty if absent), and the
 trial's index, success (0/1), times [s], metrics and outcome exactly as stored; NULL
-metrics are empty cells. Patient notes and the trials' ``extra`` dicts are not exported.
+metrics are empty cells. A text cell that starts with ``= + - @``, a tab or a carriage
+return gets a leading ``'`` (`FORMULA_STARTS`), so that a display name such as
+``=HYPERLINK(…)`` stays text when a spreadsheet opens the file. Patient notes and the
+trials' ``extra`` dicts are not exported.
 
 De-identified export (``DEIDENTIFIED_COLUMNS``):
 
@@ -102,12 +105,21 @@ PSEUDONYM_PREFIX = "S-"
 PSEUDONYM_HEX_BYTES = 4
 
 
+#: A text cell starting with one of these would run as a formula when the file is opened
+#: in a spreadsheet (CSV / formula injection, OWASP): it is written with a leading "'".
+FORMULA_STARTS = ("=", "+", "-", "@", "\t", "\r")
+
+
 def _cell(value: Any) -> Any:
-    """A CSV cell: None → empty, bool → 0/1, anything else as it is."""
+    """A CSV cell: None → empty, bool → 0/1, text that a spreadsheet would take for a
+    formula → the same text after a "'" (the usual guard; the stored value is unchanged),
+    anything else as it is."""
     if value is None:
         return ""
     if isinstance(value, bool):
         return int(value)
+    if isinstance(value, str) and value.startswith(FORMULA_STARTS):
+        return "'" + value
     return value
 
 

@@ -348,3 +348,25 @@ def test_errors_name_the_problem_and_write_nothing(db: Path, tmp_path: Path) -> 
     make_db(csv_db)
     with pytest.raises(ValueError, match="is the records database itself"):
         export_trials(csv_db, csv_db)
+
+
+def test_text_a_spreadsheet_would_run_as_a_formula_is_exported_as_text(
+        tmp_path: Path) -> None:
+    """CSV injection: a display name (or any text cell) starting with = + - @ gets a
+    leading apostrophe; numbers, negative ones included, are untouched."""
+    db = tmp_path / "r.sqlite3"
+    names = ['=HYPERLINK("http://x","y")', "+1 cmd", "-2+3", "@SUM(A1)", "\tTab", "Ann"]
+    with Records(db) as r:
+        for i, name in enumerate(names):
+            r.add_patient(f"p{i}", name, "left", "")
+            s = r.start_session(f"p{i}", "rehab3d", "game", {"game": "shelves"})
+            r.record_trial(s, _trial(0, "item in the basket", sparc=-4.5), _samples())
+    out = tmp_path / "x.csv"
+    assert export_trials(db, out) == len(names)
+    _, rows = read_csv(out)
+    shown = {row["patient_id"]: row["display_name"] for row in rows}
+    assert [shown[f"p{i}"] for i in range(len(names))] == [
+        "'" + n for n in names[:5]] + ["Ann"]
+    assert {row["sparc"] for row in rows} == {"-4.5"}
+    with Records(db) as r:  # the records keep the name as typed
+        assert r.get_patient("p0")["display_name"] == names[0]
