@@ -67,7 +67,16 @@ frame ever asks for more). What `brake` means per protocol:
 - CiA 402: controlword 0x07 (switch on / disable operation, CiA 402 transition 5:
   SWITCHED ON — power stage off, holding brake engaged) with target torque 0;
   `brake=False` sends 0x0F (enable operation: OPERATION ENABLED, brake released).
-- AK MIT: kp = kd = 0, τ = 0 (the motor has no brake: this is limp, not held).
+- AK MIT (the motor has no brake): a hold by the motor's own PD — kp = m_jj·ω², kd =
+  2·m_jj·ω (ω = 2π·15 Hz, m_jj the joint's inertia with the arm at home, as the
+  simulator's brake; / gear² at the motor), v_des = 0, no feed-forward, p_des = the
+  position of the motor's latest reply when the brake engaged, kept within t_max / kp of
+  the current one so that the hold never asks more than the joint's torque limit (it
+  yields like a brake at its holding torque, and springs back after). Being held needs
+  commands: when the master falls silent the motor goes limp at its CAN timeout (0.1 s),
+  and after close (EXIT_MOTOR_MODE) and a power cut it is limp. A limp brake let the arm
+  fall 57 cm (wrex5) and 64 cm (rehab3d_ak) in 1 s of protective stop on the emulator;
+  held, 1–3 mm, as the simulator's brake.
 
 AK torque commands are pure torque (p_des = v_des = kp = kd = 0). With the config's
 `ak_local_gains` the backend `supports_local_gains`: `write(tau, False, (kp, kd))` (the
@@ -219,6 +228,11 @@ _INT16_MAX = 32767
 #: CAN id the AK motors reply on (the firmware's CAN_MASTER id, 0 by default)
 AK_REPLY_ID = mit.REPLY_CAN_ID
 _AK_KEY = 0x10000                 # pending-set key of an AK reply: _AK_KEY | motor id
+#: The AK "brake" (no mechanical one): a hold by the motor's own PD at this natural
+#: frequency [Hz] and damping ratio on each joint's inertia (robot and arm at home), as
+#: the simulator's brake (15 Hz, critically damped)
+AK_HOLD_HZ = 15.0
+AK_HOLD_ZETA = 1.0
 _TWO_PI = 2.0 * math.pi
 
 
@@ -336,6 +350,9 @@ class _Motor:
     cmd: can.Message = field(init=False)
     t_max: float = field(init=False)     # |τ_motor| that may be commanded [N·m]
     t_half_q: float = field(init=False)  # half a torque code [N·m]
+    hold_kp: float = 0.0                 # the hold's gains at the motor [N·m/rad], [N·m·s/rad]
+    hold_kd: float = 0.0
+    hold_p: float | None = None          # the held position [rad, motor frame] while braked
     p_half_q: float = field(init=False)  # half a position code [rad]
     v_half_q: float = field(init=False)  # half a velocity code [rad/s]
     fb_sync: int = -1
@@ -373,6 +390,29 @@ class _Motor:
         t = tau_joint / (j.direction * j.gear_ratio)
         t = self.t_max if t > self.t_max else (-self.t_max if t < -self.t_max else t)
         return mit.pack_command(0.0, 0.0, 0.0, 0.0, t + self.t_half_q, self.limits)
+
+    def set_hold_gains(self, kp_joint: float, kd_joint: float) -> None:
+        """The hold's joint gains [N·m/rad], [N·m·s/rad], kept at the motor (/ gear²,
+        clamped to the model's range)."""
+        g2 = self.joint.gear_ratio ** 2
+        self.hold_kp = min(kp_joint / g2, self.limits.kp_max)
+        self.hold_kd = min(kd_joint / g2, self.limits.kd_max)
+
+    def command_hold(self) -> bytes:
+        """The braked command: the motor holds, with its own PD (`hold_kp`, `hold_kd`,
+        v_des = 0, no feed-forward), the position of its latest reply when the brake
+        engaged (latched in `hold_p`), as a brake holds where it engaged. p_des is kept
+        within t_max / kp of the latest reply, so the hold's spring never asks for more
+        than the joint's torque limit: pushed further, the hold yields like a brake at its
+        holding torque, and springs back to `hold_p` when the push ends."""
+        if self.hold_p is None:
+            self.hold_p = self.p
+        p = self.hold_p
+        if self.hold_kp > 0.0:
+            span = self.t_max / self.hold_kp
+            p = min(max(p, self.p - span), self.p + span)
+        return mit.pack_command(p + self.p_half_q, self.v_half_q, self.hold_kp, self.hold_kd,
+                                self.t_half_q, self.limits)
 
     def command_local(self, tau_joint: float, kp_joint: float, kd_joint: float) -> bytes:
         """The MIT frame for joint torque `tau_joint` with local joint gains kp [N·m/rad],
@@ -523,6 +563,13 @@ class CanBackend(Backend):
             self.buses.append(_Bus(bc, drives, motors, sensors))
             self._drives += drives
             self._motors += motors
+        if self._motors:  # the AK "brake": a hold tuned as the simulator's brake
+            from device.servo import posture_gains
+
+            kp_hold, kd_hold = posture_gains(robot, AK_HOLD_HZ, AK_HOLD_ZETA)
+            for m in self._motors:
+                m.set_hold_gains(float(kp_hold[m.joint.index]),
+                                 float(kd_hold[m.joint.index]))
         # buses carrying drives first: a sensor-only bus's SYNC then samples the state the
         # drives' SYNC of the same cycle produced (in lockstep, after the plant's step)
         self.buses.sort(key=lambda b: not (b.drives or b.motors))
@@ -1046,9 +1093,13 @@ class CanBackend(Backend):
                     pending.add(d.tpdo2_cob)
             for m in b.motors:
                 i = m.joint.index
-                if gains is None:
-                    m.cmd.data[:] = m.command(0.0 if brake else tl[i])
+                if brake:
+                    m.cmd.data[:] = m.command_hold()
+                elif gains is None:
+                    m.hold_p = None
+                    m.cmd.data[:] = m.command(tl[i])
                 else:
+                    m.hold_p = None
                     m.cmd.data[:] = m.command_local(tl[i], gains[0][i], gains[1][i])
                 send(b, m.cmd)
                 pending.add(_AK_KEY | m.joint.node_id)

@@ -249,3 +249,34 @@ def test_passive_mode_over_the_emulated_ak_motors_with_local_gains_matches_the_s
     assert out["ak"]["max_path_error_mm"] == pytest.approx(out["sim"]["max_path_error_mm"],
                                                            abs=0.2)
     assert not out["ak"]["stops"]
+
+
+@pytest.mark.timeout(60)
+@pytest.mark.parametrize("robot", ["rehab3d", "wrex5"])
+def test_an_ak_protective_stop_holds_the_arm_like_the_simulators_brake(robot: str) -> None:
+    """AK motors have no brake: braked, they hold the position where the stop came with
+    their own PD (15 Hz, critically damped). Measured over 1 s of e-stop: the handle
+    moves 1.8 mm (rehab3d) and 3.7 mm (wrex5), as with the simulator's brake, where a
+    limp "brake" let the arm fall 64 and 57 cm."""
+    from device.fields import GravityCompensation
+    from device.servo import LockstepDriver
+    from device.sim import SimBackend
+
+    rob = load_robot(robot)
+    drops = {}
+    for kind, backend in (("sim", SimBackend(rob, seed=0)),
+                          ("ak", EmulatedCanBackend(rob, "ak_mit", seed=0))):
+        with LockstepDriver(backend) as drv:
+            drv.set_field(GravityCompensation())
+            for _ in range(10):
+                drv.keepalive()
+                drv.step(10)
+            x0 = drv.read().position
+            drv.estop()
+            for _ in range(100):
+                drv.keepalive()
+                s = drv.step(10)
+            assert s.status == "estop" and s.holding
+            drops[kind] = float(np.linalg.norm(s.position - x0))
+    assert drops["ak"] < 5e-3
+    assert drops["ak"] == pytest.approx(drops["sim"], abs=1e-3)

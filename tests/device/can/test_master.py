@@ -403,16 +403,25 @@ def test_no_ak_frame_ever_carries_a_nonfinite_or_out_of_range_torque(robot):
             be.write(tau, False)
             be.read()
         assert be.stats["nonfinite_torque"] == 1
+        hold = {m.joint.node_id: (m.hold_kp, m.hold_kd) for m in be._motors}
     joints = {j.node_id: j for j in cfg.joints}
-    n = 0
+    n = held = 0
     for cob, data in rec.sent:
         if cob in joints and mit.special_frame(data) is None:
             j = joints[cob]
             c = mit.unpack_command(data, j.limits)
-            assert c.kp == 0.0 and c.kd == 0.0 and math.isfinite(c.t_nm)
+            assert math.isfinite(c.t_nm)
             assert abs(c.t_nm * j.gear_ratio) <= j.torque_limit_nm + 1e-9
-            n += 1
-    assert n > 100
+            if c.kp == 0.0 and c.kd == 0.0:  # a torque command
+                n += 1
+            else:  # braked: the hold, no feed-forward (the NaN write was one)
+                kp, kd = hold[cob]
+                assert c.kp == pytest.approx(kp, abs=mit.quantum(j.limits, "kp"))
+                assert c.kd == pytest.approx(kd, abs=mit.quantum(j.limits, "kd"))
+                assert abs(c.t_nm) <= mit.quantum(j.limits, "t_nm")
+                assert abs(c.v_rad_s) <= mit.quantum(j.limits, "v_rad_s")
+                held += 1
+    assert n > 100 and held >= 2 * len(joints)  # the first cycle, the NaN write
 
 
 # ================================================================================ stops
