@@ -70,9 +70,10 @@ frame ever asks for more). What `brake` means per protocol:
 - AK MIT (the motor has no brake): a hold by the motor's own PD — kp = m_jj·ω², kd =
   2·m_jj·ω (ω = 2π·15 Hz, m_jj the joint's inertia with the arm at home, as the
   simulator's brake; / gear² at the motor), v_des = 0, no feed-forward, p_des = the
-  position of the motor's latest reply when the brake engaged, kept within t_max / kp of
-  the current one so that the hold never asks more than the joint's torque limit (it
-  yields like a brake at its holding torque, and springs back after). Being held needs
+  position of the motor's latest reply when the brake engaged; where the hold would ask
+  more than the joint's torque limit at the replied state, p_des and v_des are moved
+  towards it so that it asks exactly the limit (`_Motor.command_hold`: it yields like a
+  brake at its holding torque, and springs back after). Being held needs
   commands: when the master falls silent the motor goes limp at its CAN timeout (0.1 s),
   and after close (EXIT_MOTOR_MODE) and a power cut it is limp. A limp brake let the arm
   fall 57 cm (wrex5) and 64 cm (rehab3d_ak) in 1 s of protective stop on the emulator;
@@ -401,18 +402,22 @@ class _Motor:
     def command_hold(self) -> bytes:
         """The braked command: the motor holds, with its own PD (`hold_kp`, `hold_kd`,
         v_des = 0, no feed-forward), the position of its latest reply when the brake
-        engaged (latched in `hold_p`), as a brake holds where it engaged. p_des is kept
-        within t_max / kp of the latest reply, so the hold's spring never asks for more
-        than the joint's torque limit: pushed further, the hold yields like a brake at its
-        holding torque, and springs back to `hold_p` when the push ends."""
+        engaged (latched in `hold_p`), as a brake holds where it engaged. At the latest
+        reply's state the hold asks τ = kp·(hold_p − p) − kd·v; where that exceeds the
+        joint's torque limit t_max, p_des and v_des move towards the replied state by the
+        factor s = t_max/|τ| (p_des = p + s·(hold_p − p), v_des = (1 − s)·v), so the law
+        asks exactly t_max there: pushed (or moving) harder, the hold yields like a brake at
+        its holding torque, and springs back to `hold_p` when the push ends."""
         if self.hold_p is None:
             self.hold_p = self.p
-        p = self.hold_p
-        if self.hold_kp > 0.0:
-            span = self.t_max / self.hold_kp
-            p = min(max(p, self.p - span), self.p + span)
-        return mit.pack_command(p + self.p_half_q, self.v_half_q, self.hold_kp, self.hold_kd,
-                                self.t_half_q, self.limits)
+        p_des, v_des = self.hold_p, 0.0
+        tau = self.hold_kp * (self.hold_p - self.p) - self.hold_kd * self.vel
+        if abs(tau) > self.t_max:
+            scale = self.t_max / abs(tau)
+            p_des = self.p + scale * (self.hold_p - self.p)
+            v_des = (1.0 - scale) * self.vel
+        return mit.pack_command(p_des + self.p_half_q, v_des + self.v_half_q, self.hold_kp,
+                                self.hold_kd, self.t_half_q, self.limits)
 
     def command_local(self, tau_joint: float, kp_joint: float, kd_joint: float) -> bytes:
         """The MIT frame for joint torque `tau_joint` with local joint gains kp [N·m/rad],

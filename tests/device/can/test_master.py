@@ -719,3 +719,29 @@ def test_a_bus_that_cannot_be_opened_is_named(robot):
     with pytest.raises(CanBackendError, match="CAN bus 'can0': cannot open virtual channel"):
         be.open()
     assert not be.is_open
+
+
+@pytest.mark.parametrize("dp, vel", [(0.0, 0.0), (0.001, 0.0), (0.0, -0.3), (0.2, 0.0),
+                                     (-0.2, 1.5), (0.05, -4.0)])
+def test_the_ak_hold_asks_at_most_the_joints_torque_limit(robot, dp, vel):
+    """The braked AK command: a PD hold of `hold_p`; at the replied state its torque is
+    kp·(hold_p − p) − kd·v, or exactly ±t_max (the joint's limit at the motor) where that
+    would be more — with the law's stiffness and damping kept."""
+    cfg = virtual("rehab3d_ak", "hold")
+    be = CanBackend(robot, cfg, lockstep=True)
+    for m in be._motors:
+        lim = m.limits
+        assert 0 < m.hold_kp <= lim.kp_max and 0 < m.hold_kd <= lim.kd_max
+        m.p, m.vel, m.hold_p = 0.4, vel, 0.4 + dp
+        c = mit.unpack_command(m.command_hold(), lim)
+        assert m.hold_p == 0.4 + dp  # the latched position is kept
+        asked = m.hold_kp * dp - m.hold_kd * vel
+        law = c.kp * (c.p_rad - m.p) + c.kd * (c.v_rad_s - m.vel) + c.t_nm
+        tol = (c.kp * mit.quantum(lim, "p_rad") + c.kd * mit.quantum(lim, "v_rad_s")
+               + mit.quantum(lim, "t_nm"))
+        want = asked if abs(asked) <= m.t_max else math.copysign(m.t_max, asked)
+        assert law == pytest.approx(want, abs=tol)
+        assert abs(law) <= m.t_max + tol
+        m.hold_p = None
+        c = mit.unpack_command(m.command_hold(), lim)  # engaging: holds where it is
+        assert m.hold_p == m.p and abs(c.p_rad - m.p) <= mit.quantum(lim, "p_rad")
