@@ -136,7 +136,7 @@ stops on it), carrying `status` (the stop it calls for: `Status.PROTECTIVE_STOP`
 
 The first of these latches. **There is no automatic restart of motion after any of
 them:** every later `_read` raises the latched error again and every later `_write`
-sends zero torque with the brake (controlword 0x07, AK zero command; send failures are
+sends zero torque with the brake (controlword 0x07, AK hold; send failures are
 then only counted), whatever the servo asks, until the backend is closed and opened
 again (which runs the whole bring-up, fault reset included).
 
