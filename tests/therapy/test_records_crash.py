@@ -112,7 +112,11 @@ def run_and_kill(path: Path, which: str, start: int, delay_s: float) -> list[str
         proc.send_signal(signal.SIGKILL)
         rest, err = proc.communicate(timeout=WAIT_TIMEOUT_S)
         assert proc.returncode == -signal.SIGKILL, f"writer ended by itself: {err.decode()}"
-        return [first.decode().strip(), *rest.decode().splitlines()]
+        # only whole lines: the kill can cut a line short ("begin " without its number:
+        # with PYTHONUNBUFFERED print() writes its parts one by one), and a cut line
+        # reports nothing
+        *whole, _partial = rest.decode().split("\n")
+        return [first.decode().strip(), *whole]
     finally:
         if proc.poll() is None:
             proc.kill()
