@@ -339,6 +339,26 @@ def frame_ticks(k: int) -> int:
     return round((k + 1) * 1000 / 60) - round(k * 1000 / 60)
 
 
+#: The devices `lockstep_backend` builds: those a `LockstepDriver` can step tick by tick.
+LOCKSTEP_DEVICES = ("sim", "can-emu")
+
+
+def lockstep_backend(robot: Robot, device: str = "sim", seed: int = 0) -> Backend:
+    """The backend of an in-process lockstep run on `device`: "sim" (`SimBackend`) or
+    "can-emu" (`device.can.emulated.EmulatedCanBackend`: the CAN master against the
+    emulated drives and sensors of the robot's shipped configuration). Another name is a
+    `ValueError` naming the valid ones."""
+    if device == "sim":
+        from device.sim import SimBackend
+
+        return SimBackend(robot, seed=seed)
+    if device == "can-emu":
+        from device.can.emulated import EmulatedCanBackend
+
+        return EmulatedCanBackend(robot, seed=seed)
+    raise ValueError(f"unknown device {device!r}; valid devices: {', '.join(LOCKSTEP_DEVICES)}")
+
+
 class LockstepDriver:
     """In-process driver: `step(n)` advances the device n ticks of `dt_s`.
 

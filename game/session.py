@@ -201,10 +201,10 @@ def run_headless_session(game: str, robot: str = "rehab3d", patient: str = "mode
     objects, not the patient's reach.
 
     `device` is "sim" (the Pinocchio simulator directly) or "can-emu" (the CAN master
-    against the CiA 402 drive emulator on a python-can virtual bus, same plant)."""
+    against the emulated drives on python-can virtual buses, same plant):
+    `device.servo.lockstep_backend`."""
     from device.robots import load_robot
-    from device.servo import LockstepDriver
-    from device.sim import SimBackend
+    from device.servo import LockstepDriver, lockstep_backend
     from therapy.virtual_patient import preset
     from therapy.workspace import default_workspace
 
@@ -219,14 +219,7 @@ def run_headless_session(game: str, robot: str = "rehab3d", patient: str = "mode
         raise ValueError(f"workspace must be a therapy.workspace.Workspace, got "
                          f"{type(workspace).__name__}")
     rob = load_robot(robot)
-    if device == "sim":
-        backend: Any = SimBackend(rob, seed=seed)
-    elif device == "can-emu":  # the CAN master against the emulated drives and sensors
-        from device.can.emulated import EmulatedCanBackend
-
-        backend = EmulatedCanBackend(rob, seed=seed)
-    else:
-        raise ValueError(f"unknown device {device!r}; valid devices: sim, can-emu")
+    backend = lockstep_backend(rob, device, seed)  # refuses an unknown device
     nominal = default_workspace(rob)
     ws, layout, calibration_id = nominal, "default", None
     if workspace is not None:

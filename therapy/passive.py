@@ -505,25 +505,22 @@ def passive_patient(spec: Any, robot: Any, seed: int = 0,
 
 
 #: The devices a passive run can use: it steps its driver tick by tick (spasm detection
-#: within one servo tick), so only the lockstep ones.
+#: within one servo tick), so only the lockstep ones (`device.servo.LOCKSTEP_DEVICES`).
 PASSIVE_DEVICES = ("sim", "can-emu")
 
 
 def passive_backend(robot: Any, seed: int, device: str = "sim") -> Any:
-    """The lockstep backend of a passive run: the simulator, or the CAN master against
-    the emulated drives (`device.can.emulated`; with AK motors whose config sets
-    `ak_local_gains`, the tracking spring is also rendered in the motors' own loop)."""
-    if device == "sim":
-        from device.sim import SimBackend
+    """The lockstep backend of a passive run (`device.servo.lockstep_backend`): the
+    simulator, or the CAN master against the emulated drives (with AK motors whose config
+    sets `ak_local_gains`, the tracking spring is also rendered in the motors' own loop).
+    Real drives are refused with the reason."""
+    from device.servo import lockstep_backend
 
-        return SimBackend(robot, seed=seed)
-    if device == "can-emu":
-        from device.can.emulated import EmulatedCanBackend
-
-        return EmulatedCanBackend(robot, seed=seed)
-    raise ValueError(f"passive mode runs on {', '.join(PASSIVE_DEVICES)}, not {device!r}: "
-                     f"it steps the servo tick by tick in its own thread, which real "
-                     f"hardware's real-time servo process does not offer")
+    if device not in PASSIVE_DEVICES:
+        raise ValueError(f"passive mode runs on {', '.join(PASSIVE_DEVICES)}, not "
+                         f"{device!r}: it steps the servo tick by tick in its own thread, "
+                         f"which real hardware's real-time servo process does not offer")
+    return lockstep_backend(robot, device, seed)
 
 
 def run_headless_passive(params: PassiveParams, robot: str = "rehab3d",
