@@ -233,6 +233,14 @@ class HardwareConfig:
     ak_local_gains: bool = False
 
     @property
+    def grip_full_scale_n(self) -> float:
+        """The grip sensor's full scale [N] (grip = force / full scale);
+        `GRIP_FULL_SCALE_N` without a grip sensor."""
+        g = self.grip_sensor
+        return float(g.full_scale_n) if g is not None and g.full_scale_n else \
+            GRIP_FULL_SCALE_N
+
+    @property
     def sensors(self) -> tuple[SensorConfig, ...]:
         return tuple(s for s in (self.force_sensor, self.grip_sensor) if s is not None)
 

@@ -101,12 +101,7 @@ class EmulatedCanBackend(Backend):
     @property
     def grip_full_scale_n(self) -> float:
         """The grip sensor's full scale [N] (the config's; the plant uses the same)."""
-        g = self.config.grip_sensor
-        if g is not None and g.full_scale_n:
-            return float(g.full_scale_n)
-        from device.can.config import GRIP_FULL_SCALE_N
-
-        return GRIP_FULL_SCALE_N
+        return float(self.config.grip_full_scale_n)
 
     def _open(self) -> None:
         from device.can.emulator import run_emulator

@@ -189,13 +189,7 @@ from device.can.cia402 import (
     SW_VOLTAGE_ENABLED,
     state_name,
 )
-from device.can.config import (
-    GRIP_FULL_SCALE_N,
-    BusConfig,
-    HardwareConfig,
-    JointConfig,
-    SensorConfig,
-)
+from device.can.config import BusConfig, HardwareConfig, JointConfig, SensorConfig
 from device.robots.base import Robot
 from device.state import Reason, Status
 
@@ -593,11 +587,8 @@ class CanBackend(Backend):
 
     @property
     def grip_full_scale_n(self) -> float:
-        """The grip sensor's full scale [N] (grip = force / full scale), the config's or
-        `GRIP_FULL_SCALE_N` without a grip sensor."""
-        g = self.config.grip_sensor
-        return float(g.full_scale_n) if g is not None and g.full_scale_n else \
-            GRIP_FULL_SCALE_N
+        """The grip sensor's full scale [N] (`HardwareConfig.grip_full_scale_n`)."""
+        return self.config.grip_full_scale_n
 
     # ------------------------------------------------------------------ helpers
     def _eds_for(self, j: JointConfig) -> str:
@@ -1164,8 +1155,7 @@ class CanBackend(Backend):
         gs = self._sensor_nodes.get("grip")
         if gs is not None and gs.values:
             grip_n = gs.values[0] * gs.cfg.scale_n_per_count[0]
-            full = gs.cfg.full_scale_n or GRIP_FULL_SCALE_N
-            grip = min(1.0, max(0.0, grip_n / full))
+            grip = min(1.0, max(0.0, grip_n / self.config.grip_full_scale_n))
         return Sensors(np.array(q), np.array(v), force, grip, grip_n, None)
 
     def _check(self) -> None:
