@@ -381,17 +381,25 @@ class _Motor:
         The firmware's coding truncates (half a code low on average); half a code is
         added so it rounds to the nearest code instead. The 12-bit range has no exact
         zero: 0 N·m goes out as +0.0044 N·m on an AK80-9 (truncated: −0.0044)."""
+        return mit.pack_command(0.0, 0.0, 0.0, 0.0, self._t_ff(tau_joint), self.limits)
+
+    def _t_ff(self, tau_joint: float) -> float:
+        """The feed-forward to code for joint torque `tau_joint` [N·m]: at the motor,
+        clamped to ±t_max, plus half a code (round to nearest, see `command`)."""
         j = self.joint
         t = tau_joint / (j.direction * j.gear_ratio)
         t = self.t_max if t > self.t_max else (-self.t_max if t < -self.t_max else t)
-        return mit.pack_command(0.0, 0.0, 0.0, 0.0, t + self.t_half_q, self.limits)
+        return t + self.t_half_q
 
     def set_hold_gains(self, kp_joint: float, kd_joint: float) -> None:
         """The hold's joint gains [N·m/rad], [N·m·s/rad], kept at the motor (/ gear²,
         clamped to the model's range)."""
+        self.hold_kp, self.hold_kd = self._at_motor(kp_joint, kd_joint)
+
+    def _at_motor(self, kp_joint: float, kd_joint: float) -> tuple[float, float]:
+        """Joint gains as the motor's: / gear², clamped to the model's range."""
         g2 = self.joint.gear_ratio ** 2
-        self.hold_kp = min(kp_joint / g2, self.limits.kp_max)
-        self.hold_kd = min(kd_joint / g2, self.limits.kd_max)
+        return min(kp_joint / g2, self.limits.kp_max), min(kd_joint / g2, self.limits.kd_max)
 
     def command_hold(self) -> bytes:
         """The braked command: the motor holds, with its own PD (`hold_kp`, `hold_kd`,
@@ -420,14 +428,9 @@ class _Motor:
         nearest code, so exactly them), kp, kd at the motor = joint / gear² (clamped to
         the model's range, truncated: never above what was asked), τ_ff as `command`.
         At the replied state the motor's torque is τ_ff; off it, the gains act."""
-        j = self.joint
-        lim = self.limits
-        g2 = j.gear_ratio * j.gear_ratio
-        t = tau_joint / (j.direction * j.gear_ratio)
-        t = self.t_max if t > self.t_max else (-self.t_max if t < -self.t_max else t)
         return mit.pack_command(self.p + self.p_half_q, self.vel + self.v_half_q,
-                                min(kp_joint / g2, lim.kp_max), min(kd_joint / g2, lim.kd_max),
-                                t + self.t_half_q, lim)
+                                *self._at_motor(kp_joint, kd_joint), self._t_ff(tau_joint),
+                                self.limits)
 
 
 @dataclass(eq=False)
