@@ -32,36 +32,35 @@ _SUFFIX = {"cia402": "cia402", "ak_mit": "ak"}
 _channels = itertools.count()
 
 
-def emulated_config_path(robot: str, protocol: str | None = None) -> Path:
-    """The shipped hardware description the emulated run uses: `<robot>.toml` (None: its
-    protocol, whichever it is), or the variant `<robot>_ak.toml` / `<robot>_cia402.toml`
-    when `<robot>.toml` uses another protocol."""
+def _shipped_config(robot: str, protocol: str | None) -> Any:
+    """The shipped hardware description the emulated run uses, loaded: `<robot>.toml`
+    (None: whichever protocol it uses), or the variant `<robot>_ak.toml` /
+    `<robot>_cia402.toml` when `<robot>.toml` uses another protocol."""
     from device.can.config import default_config_path, load_config
 
     if protocol is not None and protocol not in PROTOCOLS:
         raise ValueError(f"unknown CAN protocol {protocol!r}; valid: {', '.join(PROTOCOLS)}")
     base = default_config_path(robot)
     if protocol is None:
-        return base
+        return load_config(base)
     tried = (base, base.with_name(f"{robot}_{_SUFFIX[protocol]}.toml"))
     for path in tried:
-        if path.is_file() and {j.protocol for j in load_config(path).joints} == {protocol}:
-            return path
+        if path.is_file():
+            cfg = load_config(path)
+            if {j.protocol for j in cfg.joints} == {protocol}:
+                return cfg
     raise ValueError(f"no shipped {protocol} configuration for {robot!r} (looked for "
                      f"{' and '.join(p.name for p in tried)})")
 
 
 def emulated_config(robot: str, protocol: str | None, channel: str) -> Any:
     """The shipped configuration of `robot` with each of its buses on the virtual channel
-    ``f"{channel}-{bus name}"``."""
-    from device.can.config import load_config
-
-    path = emulated_config_path(robot, protocol)
-    cfg = load_config(path)
+    ``f"{channel}-{bus name}"``; all its joints use one protocol (`protocol` if given)."""
+    cfg = _shipped_config(robot, protocol)
     protocols = {j.protocol for j in cfg.joints}
-    if len(protocols) != 1 or (protocol is not None and protocols != {protocol}):
-        raise ValueError(f"{path.name}: joints use {', '.join(sorted(protocols))}, "
-                         f"not only {protocol or 'one protocol'}")
+    if len(protocols) != 1:
+        raise ValueError(f"{Path(cfg.source).name}: joints use "
+                         f"{', '.join(sorted(protocols))}, not one protocol")
     buses = tuple(dataclasses.replace(b, interface="virtual", channel=f"{channel}-{b.name}")
                   for b in cfg.buses)
     return dataclasses.replace(cfg, buses=buses)
