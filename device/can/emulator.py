@@ -638,7 +638,27 @@ class _Consumer:
     deadline: float | None = None  # armed by the node's first heartbeat
 
 
-class Cia402Drive:
+class _SdoReplies:
+    """The SDO server's answer frames (0x580 + node id) of a CANopen node with `emu`,
+    `node_id` and `port`: shared by the drives and the sensor nodes."""
+
+    emu: Emulator
+    node_id: int
+    port: int
+
+    def _sdo_send(self, payload: bytes) -> None:
+        self.emu.send(0x580 + self.node_id, payload.ljust(8, b"\x00"), self.port)
+
+    def _sdo_abort(self, index: int, sub: int, code: int) -> None:
+        self.emu.stats.sdo_aborts += 1
+        self._sdo_send(struct.pack("<BHBI", 0x80, index, sub, code))
+
+    def _sdo_expedited_upload(self, index: int, sub: int, raw: bytes) -> None:
+        """The expedited upload response for 1..4 bytes `raw`."""
+        self._sdo_send(struct.pack("<BHB", 0x43 | (4 - len(raw)) << 2, index, sub) + raw)
+
+
+class Cia402Drive(_SdoReplies):
     """One emulated CiA 402 drive (CST) on joint `joint`; driven by its `Emulator`."""
 
     def __init__(self, emu: Emulator, node_id: int, joint: int, cfg: MotorConfig) -> None:
@@ -1137,13 +1157,6 @@ class Cia402Drive:
             self._sdo_abort(index, sub, ABORT_COMMAND)
         self.tx_async(self._now())
 
-    def _sdo_send(self, payload: bytes) -> None:
-        self.emu.send(0x580 + self.node_id, payload.ljust(8, b"\x00"), self.port)
-
-    def _sdo_abort(self, index: int, sub: int, code: int) -> None:
-        self.emu.stats.sdo_aborts += 1
-        self._sdo_send(struct.pack("<BHBI", 0x80, index, sub, code))
-
     def _lookup(self, index: int, sub: int) -> tuple[int, _Entry | None]:
         subs = self.od.get(index)
         if subs is None:
@@ -1215,7 +1228,7 @@ class Cia402Drive:
             self._sdo_abort(index, sub, code)
             return
         if 0 < len(raw) <= 4:
-            self._sdo_send(struct.pack("<BHB", 0x43 | (4 - len(raw)) << 2, index, sub) + raw)
+            self._sdo_expedited_upload(index, sub, raw)
             return
         self._sdo = _SdoTransfer(False, index, sub, buffer=bytearray(raw), size=len(raw))
         self._sdo_send(struct.pack("<BHBI", 0x41, index, sub, len(raw)))
@@ -1534,7 +1547,7 @@ class SensorSpec:
         return 0x180 + 0x100 * (self.tpdo - 1) + self.node_id
 
 
-class SensorNode:
+class SensorNode(_SdoReplies):
     """One emulated CANopen sensor (see `SensorSpec`): NMT slave with boot-up, one
     pre-mapped synchronous TPDO (transmission type 1), and an SDO server answering
     expedited uploads of 0x1000 device type, 0x1001 error register and 0x1018 identity
@@ -1596,20 +1609,16 @@ class SensorNode:
         known = (index, sub) in self._od
         if ccs == 2:  # initiate upload
             if known:
-                value = self._od[(index, sub)]
                 width = 1 if index == 0x1001 or (index, sub) == (0x1018, 0) else 4
-                reply = bytes((0x43 | ((4 - width) << 2),)) + data[1:4]
-                reply += value.to_bytes(width, "little")
-                self.emu.send(0x580 + self.node_id, reply.ljust(8, b"\x00"), self.port)
+                self._sdo_expedited_upload(index, sub,
+                                           self._od[(index, sub)].to_bytes(width, "little"))
                 return
             code = ABORT_NO_OBJECT
         elif ccs == 1:  # initiate download
             code = ABORT_READ_ONLY if known else ABORT_NO_OBJECT
         else:
             code = ABORT_COMMAND
-        self.emu.stats.sdo_aborts += 1
-        self.emu.send(0x580 + self.node_id, bytes((0x80,)) + data[1:4]
-                      + code.to_bytes(4, "little"), self.port)
+        self._sdo_abort(index, sub, code)
 
 
 # ======================================================================= emulator
