@@ -47,6 +47,9 @@ from dataclasses import dataclass, field
 
 #: Interframe space [bit], included in every frame time.
 IFS_BITS = 3
+#: The frame's tail after the CRC sequence [bit]: CRC delimiter 1, ACK slot and
+#: delimiter 2, end of frame 7, and the interframe space.
+_TAIL_BITS = 1 + 2 + 7 + IFS_BITS
 #: Payload sizes a CAN FD frame can carry [bytes].
 FD_PAYLOADS = (0, 1, 2, 3, 4, 5, 6, 7, 8, 12, 16, 20, 24, 32, 48, 64)
 #: Data bit rate assumed for the "on CAN FD" hint of `check_bus_load` [bit/s].
@@ -102,7 +105,7 @@ def frame_bits(payload_bytes: int, *, extended_id: bool = False, fd: bool = Fals
         if not 0 <= n <= 8:
             raise BusBudgetError(f"classical CAN payload must be 0..8 bytes, got {n}")
         g = 54 if extended_id else 34
-        return float(g + 8 * n + 13 + stuff * ((g + 8 * n - 1) // 4))
+        return float(g + 8 * n + _TAIL_BITS + stuff * ((g + 8 * n - 1) // 4))
     if n not in FD_PAYLOADS:
         raise BusBudgetError(f"CAN FD payload must be one of {', '.join(map(str, FD_PAYLOADS))}"
                              f" bytes, got {n}")
@@ -112,7 +115,7 @@ def frame_bits(payload_bytes: int, *, extended_id: bool = False, fd: bool = Fals
     stuff_d = stuff * ((a + d - 1) // 4) - stuff_a
     crc = 17 if n <= 16 else 21
     crc_field = 1 + 4 + crc + (4 + crc - 1) // 4
-    nominal_part = a + stuff_a + 13
+    nominal_part = a + stuff_a + _TAIL_BITS
     data_part = d + stuff_d + crc_field
     ratio = nominal_bitrate / data_bitrate if brs and data_bitrate else 1.0
     return nominal_part + data_part * ratio
