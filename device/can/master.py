@@ -186,7 +186,11 @@ from device.can.cia402 import (
     NMT_RESET_COMM,
     NMT_START,
     NMT_STATE_NAMES,
+    OPERATION_ENABLED,
+    STATUS_BITS,
+    STATUS_MASKS,
     SW_VOLTAGE_ENABLED,
+    SWITCHED_ON,
     state_name,
 )
 from device.can.config import BusConfig, HardwareConfig, JointConfig, SensorConfig
@@ -214,6 +218,8 @@ HARDWARE_WAIT_PERIODS = 0.5
 VELOCITY_IMPLAUSIBLE = 100.0
 
 # CiA 301 / 402 constants and the statusword decoding: device.can.cia402.
+_OE_MASK, _OE_BITS = STATUS_MASKS[OPERATION_ENABLED], STATUS_BITS[OPERATION_ENABLED]
+_SO_MASK, _SO_BITS = STATUS_MASKS[SWITCHED_ON], STATUS_BITS[SWITCHED_ON]
 
 _RPDO = struct.Struct("<Hh")      # controlword, target torque [‰]
 _TPDO1 = struct.Struct("<Hih")    # statusword, position actual [inc], torque actual [‰]
@@ -1208,8 +1214,8 @@ class CanBackend(Backend):
                 if d.fb_sync != sc:
                     continue
                 sw = d.status
-                enabled = sw & 0x6F == 0x27
-                switched_on = sw & 0x6F == 0x23
+                enabled = sw & _OE_MASK == _OE_BITS
+                switched_on = sw & _SO_MASK == _SO_BITS
                 in_grace = sc - d.cw_sync <= self.grace_syncs
                 ok = (enabled or (switched_on and in_grace)) if d.cw == CW_ENABLE else \
                     (switched_on or (enabled and in_grace))
@@ -1228,28 +1234,25 @@ class CanBackend(Backend):
 
     def _check_ages(self, b: _Bus) -> None:
         sc = b.sync_count
-        limit = self.timeout_periods
-        nodes: list[tuple[str, int, int, str]] = []
-        for d in b.drives:
-            nodes.append((d.label, d.joint.node_id, d.fb_sync, "TPDO1"))
-        for m in b.motors:
-            nodes.append((m.label, m.joint.node_id, m.fb_sync, "reply"))
-        for s in b.sensors:
-            nodes.append((s.label, s.cfg.node_id, s.fb_sync, "TPDO"))
-        late = [(label, nid, sc - fb, what) for label, nid, fb, what in nodes if fb != sc]
-        if not late:
+        late = [n for n in (*b.drives, *b.motors, *b.sensors) if n.fb_sync != sc]
+        if not late:  # the every-tick case: nothing more to do
             return
+        limit = self.timeout_periods
         self.stats["stale_reads"] += 1
-        worst = max(late, key=lambda x: x[2])
-        age = worst[2]
+        worst = min(late, key=lambda n: n.fb_sync)
+        age = sc - worst.fb_sync
         if age < limit and not self.lockstep:
             return
-        label, nid, age, what = worst
+        label = worst.label
+        if isinstance(worst, _Sensor):
+            nid, what = worst.cfg.node_id, "TPDO"
+        else:
+            nid, what = worst.joint.node_id, ("TPDO1" if isinstance(worst, _Drive) else "reply")
         waited = self.read_timeout_s * 1e3
         how = (f"not there {waited:.1f} ms after SYNC {sc} (lockstep)" if self.lockstep
                else f"{age} servo periods old ({age * self.period_s * 1e3:.1f} ms; limit "
                     f"{limit})")
-        silent_ak = b.motors and len([x for x in late if x[3] == "reply"]) == len(b.motors)
+        silent_ak = b.motors and sum(isinstance(n, _Motor) for n in late) == len(b.motors)
         hint = ("; every AK motor on the bus is silent: motor power cut (hard-wired "
                 "emergency stop?) or bus disconnected" if silent_ak and len(b.motors) > 1
                 else "")
