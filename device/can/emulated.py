@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import dataclasses
 import itertools
+import math
 from pathlib import Path
 from typing import Any
 
@@ -66,6 +67,29 @@ def emulated_config(robot: str, protocol: str | None, channel: str) -> Any:
     return dataclasses.replace(cfg, buses=buses)
 
 
+def emulator_motor_configs(config: Any) -> list[Any]:
+    """The emulator's `MotorConfig` per joint for a hardware description, in the
+    emulator's conventions, so that `run_emulator(..., config=emulator_motor_configs(c))`
+    behaves as the hardware `c` describes (the emulator reads zero offsets differently:
+    CiA 402 as position counts at q = 0, AK as motor radians at q = 0)."""
+    from device.can.emulator import MotorConfig
+
+    out = []
+    for j in config.joints:
+        if j.protocol == "cia402":
+            zero = round(-j.direction * j.zero_offset_rad * j.gear_ratio
+                         * j.encoder_counts_per_rev / math.tau)
+            out.append(MotorConfig(gear_ratio=j.gear_ratio,
+                                   counts_per_rev=j.encoder_counts_per_rev,
+                                   rated_torque_nm=j.rated_torque_nm, direction=j.direction,
+                                   zero_offset_counts=zero))
+        else:
+            out.append(MotorConfig(gear_ratio=j.gear_ratio, direction=j.direction,
+                                   zero_offset_rad=-j.direction * j.gear_ratio
+                                   * j.zero_offset_rad, ak_model=j.model))
+    return out
+
+
 def emulator_sensors(cfg: Any) -> list[Any]:
     """The emulated sensor nodes matching `cfg`'s force and grip sensors."""
     from device.can.emulator import SensorSpec
@@ -104,7 +128,7 @@ class EmulatedCanBackend(Backend):
 
     def _open(self) -> None:
         from device.can.emulator import run_emulator
-        from device.can.master import CanBackend, emulator_motor_configs
+        from device.can.master import CanBackend
 
         cfg = self.config
         self._cm = run_emulator(self.robot.name, self.protocol,

@@ -197,7 +197,7 @@ from device.can.config import BusConfig, HardwareConfig, JointConfig, SensorConf
 from device.robots.base import Robot
 from device.state import Reason, Status
 
-__all__ = ["DEFAULT_EDS", "CanBackend", "CanBackendError", "emulator_motor_configs",
+__all__ = ["DEFAULT_EDS", "CanBackend", "CanBackendError",
            "default_bus_factory"]
 
 #: The EDS of the emulated drive; a real drive is opened with its vendor's (`eds_path`).
@@ -262,29 +262,6 @@ def default_bus_factory(bus: BusConfig) -> can.BusABC:
     if bus.data_bitrate is not None:
         kwargs["data_bitrate"] = bus.data_bitrate
     return can.Bus(**kwargs)
-
-
-def emulator_motor_configs(config: HardwareConfig) -> list[Any]:
-    """The emulator's `MotorConfig` per joint for a hardware description, in the
-    emulator's conventions, so that `run_emulator(..., config=emulator_motor_configs(c))`
-    behaves as the hardware `c` describes (the emulator reads zero offsets differently:
-    CiA 402 as position counts at q = 0, AK as motor radians at q = 0)."""
-    from device.can.emulator import MotorConfig
-
-    out = []
-    for j in config.joints:
-        if j.protocol == "cia402":
-            zero = round(-j.direction * j.zero_offset_rad * j.gear_ratio
-                         * j.encoder_counts_per_rev / _TWO_PI)
-            out.append(MotorConfig(gear_ratio=j.gear_ratio,
-                                   counts_per_rev=j.encoder_counts_per_rev,
-                                   rated_torque_nm=j.rated_torque_nm, direction=j.direction,
-                                   zero_offset_counts=zero))
-        else:
-            out.append(MotorConfig(gear_ratio=j.gear_ratio, direction=j.direction,
-                                   zero_offset_rad=-j.direction * j.gear_ratio
-                                   * j.zero_offset_rad, ak_model=j.model))
-    return out
 
 
 # ======================================================================== nodes

@@ -23,6 +23,7 @@ import pytest
 from device.backend import BackendError
 from device.can import mit
 from device.can.config import HardwareConfig, load_config
+from device.can.emulated import emulator_motor_configs
 from device.can.emulator import (
     EMCY_HEARTBEAT,
     FAULT,
@@ -34,7 +35,6 @@ from device.can.master import (
     CanBackend,
     CanBackendError,
     default_bus_factory,
-    emulator_motor_configs,
 )
 from device.fields import GravityCompensation, Spring
 from device.robots import load_robot
