@@ -112,8 +112,7 @@ class EmulatedCanBackend(Backend):
         self.channel = channel or f"can-emu-{robot.name}-{next(_channels)}"
         self.config = emulated_config(robot.name, protocol, self.channel)
         self.protocol: str = self.config.joints[0].protocol
-        self.supports_local_gains = bool(self.config.ak_local_gains
-                                         and self.protocol == "ak_mit")
+        self.supports_local_gains = bool(self.config.ak_local_gains)  # AK configs only
         self.torque_limits_nm = np.array(self.config.torque_limits_nm)
         self.emulator: Any = None
         self.master: Any = None

@@ -506,9 +506,8 @@ class CanBackend(Backend):
             raise ValueError("heartbeat_timeout_s must be above heartbeat_period_s and at "
                              f"most 65.535 s, got {heartbeat_timeout_s!r}")
         self.config = config
-        #: the config's `ak_local_gains`, when it has AK motors (see `_write_local`)
-        self.supports_local_gains = bool(config.ak_local_gains) and any(
-            j.protocol == "ak_mit" for j in config.joints)
+        #: the config's `ak_local_gains` (which needs AK motors; see `_write_local`)
+        self.supports_local_gains = bool(config.ak_local_gains)
         #: the servo fits its torque into these (the config's limits, at most the model's)
         self.torque_limits_nm = np.array(config.torque_limits_nm)
         self.lockstep = bool(lockstep)
