@@ -303,8 +303,9 @@ def test_ak_bringup_enters_motor_mode(robot):
 def test_spring_field_through_can_moves_like_the_simulator(robot, name):
     """1 s of a 300 N/m spring 8.8 cm away, LockstepDriver on CanBackend vs SimBackend.
     Measured: 0.044 mm apart on CiA 402 (61 µrad position counts, 1 ‰ torque steps, the
-    estimated velocity) and 0.042 mm on AK (0.09–0.14 mm before the drives' braked
-    bring-up stopped letting the arm sag); tolerance 0.5 mm. The handle travels 87 mm."""
+    estimated velocity; 0.09–0.14 mm before the drives' braked bring-up stopped letting
+    the arm sag) and 0.081 mm on AK (starting from the motors' hold); tolerance 0.5 mm.
+    The handle travels 87 mm."""
     field = spring_field(robot)
     ref = LockstepDriver(SimBackend(robot, seed=0)).open()
     run_field(ref, field, 1.0)
