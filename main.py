@@ -11,7 +11,14 @@ Headless contract (README): `python main.py --headless --game G --robot R --pati
 Records subcommands, each with `--db PATH` (default: the user's data directory):
 `report --patient ID --out FILE.pdf|.png`, `export --out FILE.csv [--deidentify]`,
 `calibrate --patient PRESET` (a headless workspace calibration). The window opens the
-same database (`--db`); the therapist menu in it is behind the PIN.
+same database (`--db`); the therapist menu in it is behind the PIN. A records file that
+cannot be used (not a database, another program's, damaged or truncated, newer; read-only
+for the commands that record) is refused by every command with one line on stderr naming
+it and the problem, exit code 2, and is left as it was; `report` and `export` only read,
+so they open a read-only file read-only.
+
+`check-config FILE.toml` checks a hardware description as an integrator would before a
+robot is connected (`device.can.check`): exit 0 when it can run, 2 with every reason.
 """
 
 from __future__ import annotations
@@ -31,6 +38,9 @@ DEVICES = ("sim", "can-emu", "can")
 PATHS = ("line", "circle", "square")
 PLANES = ("xy", "yz")
 MAX_DURATION_S = 3600.0
+#: the largest --seed: an unsigned 32-bit number (numpy's generators take any seed >= 0;
+#: this bound keeps a seed the same number in every place it is passed on)
+MAX_SEED = 2**32 - 1
 
 
 def display_available() -> bool:
@@ -89,6 +99,65 @@ def _level(value: str) -> int:
     return int(value)
 
 
+def _seed(value: str) -> int:
+    try:
+        n = int(value)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"the seed must be a whole number 0..{MAX_SEED}, "
+                                         f"got {value!r}") from None
+    if not 0 <= n <= MAX_SEED:
+        raise argparse.ArgumentTypeError(f"the seed must be 0..{MAX_SEED}, got {value}")
+    return n
+
+
+def _record_as(value: str) -> str:
+    from therapy.records import PATIENT_ID_PATTERN
+
+    if not PATIENT_ID_PATTERN.fullmatch(value):
+        raise argparse.ArgumentTypeError(
+            f"{value!r} is not a patient id: 1-64 letters A-Z a-z, digits, '-' or '_' "
+            f"(therapy.records.PATIENT_ID_PATTERN {PATIENT_ID_PATTERN.pattern})")
+    return value
+
+
+def db_errors() -> tuple[type[BaseException], ...]:
+    """What a records database that cannot be used raises: `RecordsError` (refused on
+    open: not a database, another program's, damaged, truncated, newer, read-only) and
+    `sqlite3.Error` (damage met after the open)."""
+    import sqlite3
+
+    from therapy.records import RecordsError
+
+    return (RecordsError, sqlite3.Error)
+
+
+def refuse_db(exc: BaseException, db: object) -> int:
+    """One line on stderr naming the database file and its problem; exit code 2."""
+    msg = " ".join(str(exc).split())
+    if str(db) not in msg:
+        msg = f"records database {db}: {msg}"
+    print(f"error: {msg}", file=sys.stderr)
+    return 2
+
+
+def stop_lines(out: dict, force_limit_n: float) -> list[str]:
+    """A passive run's stops, each with its reason: the holds (hand force over the
+    limit: released, resumed) and the stop it ended in (a device stop, a timeout)."""
+    lines = []
+    for s in out["stops"]:
+        force = s.get("force_n")
+        why = (f"hand force {force:g} N over the {force_limit_n:g} N limit"
+               if force is not None else "held")
+        then = ("not released" if s["t_release"] is None else
+                f"released {s['t_release']} s, " + ("not resumed" if s["t_resume"] is None
+                                                    else f"resumed {s['t_resume']} s"))
+        lines.append(f"  stop at {s['t_stop']} s ({why}), {then}")
+    for e in out["events"]:
+        if e["type"] in ("device_stop", "timeout", "ended"):
+            lines.append(f"  ended at {e['t']} s: {e['detail']}")
+    return lines
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(description="Robot-assisted upper-limb therapy games")
     p.add_argument("--headless", action="store_true",
@@ -127,13 +196,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--level", type=_level, default=1, help="difficulty 1..5 (default 1)")
     p.add_argument("--duration", type=_duration, default=60.0,
                    help="session length [s of simulated time] (default 60)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the session's RNG")
+    p.add_argument("--seed", type=_seed, default=0,
+                   help=f"seed of the session's RNG, 0..{MAX_SEED} (default 0)")
     p.add_argument("--json", metavar="OUT.json", help="write the headless result here")
     p.add_argument("--db", metavar="PATH",
                    help="record the session in this SQLite file (default for the app: "
                         "the user's data directory)")
-    p.add_argument("--record-as", metavar="ID",
-                   help="with --db: the patient id to record under (default virtual-<preset>)")
+    p.add_argument("--record-as", metavar="ID", type=_record_as,
+                   help="with --db: the patient id to record under (default "
+                        "virtual-<preset>): 1-64 letters, digits, '-' or '_'")
     p.add_argument("--device", type=_choice("device", DEVICES), default="sim",
                    help="sim (default): the simulated robot; can-emu: the CAN master "
                         "against the emulated CiA 402 drives (python-can virtual bus); "
@@ -142,6 +213,12 @@ def build_parser() -> argparse.ArgumentParser:
                    help="with --device can: the hardware description (assets/can/*.toml)")
     p.add_argument("--haptic-demo", action="store_true",
                    help="open the device-layer demo window (springs, walls, channel)")
+    p.add_argument("--inject", metavar="KIND@T[,KIND@T...]",
+                   help="provoke faults at T s of device time to show the safety layer's "
+                        "stop: nan-sensor, force-spike, encoder-jump[:JOINT], "
+                        "feedback-loss, game-stall, overrun and servo-kill (the window "
+                        "only), with --device can-emu also bus-off, emcy[:CODE], "
+                        "power-cut; a headless run ends at the stop, exit 0")
     return p
 
 
@@ -153,7 +230,8 @@ def run_passive(args: argparse.Namespace) -> int:
                            wait_s=args.wait, slow_factor=args.slow_factor)
     try:
         out, _ = run_headless_passive(params, args.robot, args.patient or "healthy",
-                                      args.seed, args.json, device=args.device)
+                                      args.seed, args.json, device=args.device,
+                                      inject=args.inject)
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
@@ -162,15 +240,29 @@ def run_passive(args: argparse.Namespace) -> int:
     print(f"Passive mode: {args.path} in {args.plane}, {args.size:g} m, {args.period:g} s "
           f"on {args.robot}{where}, patient {out['patient']}")
     print(f"  completed at {done:.2f} s" if done is not None else "  not completed")
-    for s in out["stops"]:
-        print(f"  stop at {s['t_stop']} s, released {s['t_release']} s, resumed "
-              f"{s['t_resume']} s")
+    for line in stop_lines(out, args.force_limit):
+        print(line)
     print("  max joint error [deg] " + ", ".join(f"{e:.3f}" for e in
                                                  out["max_joint_error_deg"])
           + f"; max path error {out['max_path_error_mm']:.2f} mm")
+    if args.inject:
+        print_injection(out)
     if args.json:
         print(f"  wrote {args.json}")
     return 0
+
+
+def print_injection(result: dict) -> None:
+    """The faults an `--inject` run fired and the stop it ended in."""
+    for f in result["injected"]:
+        when = "not fired (the run ended first)" if f["t"] is None else f"at {f['t']:.3f} s"
+        print(f"  injected {f['kind']}{'' if f['arg'] is None else ':' + f['arg']} {when}")
+    stop = result["stop"]
+    if stop is None:
+        print("  no stop after the injection")
+    else:
+        print(f"  stop: {stop['type']} at {stop['t']:.3f} s, {stop['after_injection_ms']:g} "
+              f"ms after the {stop['kind']} injection: {stop['reason']}")
 
 
 def run_headless(args: argparse.Namespace, announce: str) -> int:
@@ -181,7 +273,10 @@ def run_headless(args: argparse.Namespace, announce: str) -> int:
                                       args.duration, args.seed, args.level, args.json,
                                       arm_support=args.arm_support / 100.0,
                                       resist_kind=args.resist_kind, db_path=args.db,
-                                      record_as=args.record_as, device=args.device)
+                                      record_as=args.record_as, device=args.device,
+                                      inject=args.inject)
+    except db_errors() as exc:
+        return refuse_db(exc, args.db)
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
@@ -195,6 +290,8 @@ def run_headless(args: argparse.Namespace, announce: str) -> int:
           f"({result['speedup']}x real time)")
     print(f"  score {result['score']}, successful trials {result['successes']}/{n}")
     print(f"  device status {result['device_status']}, protective stops {len(stops)}")
+    if args.inject:
+        print_injection(result)
     if args.json:
         print(f"  wrote {args.json}")
     if args.db:
@@ -226,6 +323,8 @@ def report_main(argv: list[str]) -> int:
 
     try:
         path = build_report(db, args.patient, out)
+    except db_errors() as exc:
+        return refuse_db(exc, db)
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
@@ -243,10 +342,12 @@ def calibrate_main(argv: list[str]) -> int:
                    help=f"virtual patient preset: {', '.join(PATIENTS)}")
     p.add_argument("--robot", type=_choice("robot", ROBOTS), default="rehab3d",
                    help=f"simulated robot: {', '.join(ROBOTS)} (default rehab3d)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the run's RNG")
+    p.add_argument("--seed", type=_seed, default=0,
+                   help=f"seed of the run's RNG, 0..{MAX_SEED} (default 0)")
     p.add_argument("--db", help="the records database (default: the user's data directory)")
-    p.add_argument("--record-as", metavar="ID",
-                   help="the patient id to store under (default virtual-<preset>)")
+    p.add_argument("--record-as", metavar="ID", type=_record_as,
+                   help="the patient id to store under (default virtual-<preset>): 1-64 "
+                        "letters, digits, '-' or '_'")
     args = p.parse_args(argv)
     from pathlib import Path
 
@@ -259,16 +360,18 @@ def calibrate_main(argv: list[str]) -> int:
 
     from device.robots import load_robot
     from therapy.calibration import run_headless_calibration, save_calibration
-    from therapy.records import Records, RecordsError
+    from therapy.records import Records
 
     pid = args.record_as or f"virtual-{args.patient}"
     try:
-        result = run_headless_calibration(args.robot, args.patient, args.seed)
-        joints = load_robot(args.robot).joint_names
-        with Records(db) as records:
+        with Records(db) as records:  # a file it cannot use is refused before the run
+            result = run_headless_calibration(args.robot, args.patient, args.seed)
+            joints = load_robot(args.robot).joint_names
             records.ensure_patient(pid)
             sid, cid = save_calibration(records, pid, result, args.robot, joints)
-    except (ValueError, RecordsError) as exc:
+    except db_errors() as exc:
+        return refuse_db(exc, db)
+    except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     size_cm = 100.0 * result.box.size
@@ -301,6 +404,8 @@ def export_main(argv: list[str]) -> int:
     try:
         n = export_trials(args.db or default_db_path(), args.out, args.deidentify,
                           args.patient)
+    except db_errors() as exc:
+        return refuse_db(exc, args.db or default_db_path())
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
@@ -308,8 +413,34 @@ def export_main(argv: list[str]) -> int:
     return 0
 
 
+def check_config_main(argv: list[str]) -> int:
+    """`python main.py check-config FILE.toml`: the integrator's check of a hardware
+    description (`device.can.check`); exit 0 when the robot can run on it, 2 with every
+    reason when it cannot."""
+    p = argparse.ArgumentParser(prog="main.py check-config",
+                                description="Check a hardware description (assets/can/*.toml) "
+                                            "before connecting a robot")
+    p.add_argument("file", metavar="FILE.toml", help="the hardware description")
+    args = p.parse_args(argv)
+    from device.can.check import check_config
+
+    report = check_config(args.file)
+    for line in report.lines() if report.config is not None else ():
+        print(line)
+    if report.ok:
+        print(f"{report.source}: OK, the robot can run on this description")
+        return 0
+    for problem in report.problems:
+        print(f"error: {problem}", file=sys.stderr)
+    n = len(report.problems)
+    print(f"{report.source}: cannot run: {n} problem{'s' if n != 1 else ''}", file=sys.stderr)
+    return 2
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
+    if argv and argv[0] == "check-config":
+        return check_config_main(argv[1:])
     if argv and argv[0] == "report":
         return report_main(argv[1:])
     if argv and argv[0] == "calibrate":
@@ -332,6 +463,19 @@ def main(argv: list[str] | None = None) -> int:
             parser.error(f"--db {args.db}: directory {Path(args.db).parent} does not exist")
     if args.record_as is not None and not args.db:
         parser.error("--record-as needs --db PATH")
+    if args.inject is not None:
+        from device.faults import check_supported, parse_inject
+
+        try:
+            args.inject = parse_inject(args.inject)
+            if args.haptic_demo:
+                raise ValueError("faults are injected into headless sessions, passive "
+                                 "runs and the window's sessions, not --haptic-demo")
+            window = not (args.headless or args.mode == "passive") and display_available()
+            check_supported(args.inject, device=args.device, realtime=window,
+                            robot=args.robot)
+        except ValueError as exc:
+            parser.error(f"--inject: {exc}")
     if args.config is not None and args.device != "can":
         parser.error("--config FILE describes real hardware: it needs --device can")
     if args.device == "can":
@@ -367,15 +511,14 @@ def main(argv: list[str] | None = None) -> int:
         HapticWindow(seed=args.seed).run()
         return 0
     from game.app import App
-    from therapy.records import RecordsError
 
+    app = App(robot=args.robot, seed=args.seed, db_path=args.db, device=args.device,
+              config_path=args.config, inject=args.inject)
     try:
-        App(robot=args.robot, seed=args.seed, db_path=args.db, device=args.device,
-            config_path=args.config).run()
-    except RecordsError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
-    return 0
+        app.run()  # a refused records file: the window says why (and stderr, one line)
+    except db_errors() as exc:
+        return refuse_db(exc, app.db_path)
+    return 2 if app.records_refused is not None else 0
 
 
 if __name__ == "__main__":

@@ -5,6 +5,15 @@ Like python-can's `BusABC`, a backend implements a few small hooks — `_open`, 
 the class is a context manager, `close` leaves the device braked with zero torque, and
 I/O on a closed backend is an error. Timing and safety belong to the servo loop
 (`device.servo`), never to a backend.
+
+Fault injection (`device.faults`): `inject_fault(fault)` makes the backend's readings
+faulty from the next `read()` on, as the hazard would: the base applies the sensor kinds
+itself on any backend (nan-sensor: a NaN in the force reading, every reading;
+force-spike: one force reading of `FORCE_SPIKE_N`; encoder-jump: the joint's position
+offset by its range plus 3 plausibility margins, every reading; feedback-loss: every
+read raises `BackendError`, the lost-feedback fault) and hands the CAN kinds to the
+hook `_inject_fault`, which only a CAN backend implements. Injected faults last until
+the backend is opened again.
 """
 
 from __future__ import annotations
@@ -15,7 +24,15 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from device.faults import (
+    CAN_KINDS,
+    ENCODER_JUMP_MARGINS,
+    FORCE_SPIKE_N,
+    SENSOR_KINDS,
+    Fault,
+)
 from device.robots.base import Robot
+from device.safety import IMPLAUSIBLE_MARGIN_RAD
 from device.state import Reason, Status
 
 
@@ -83,6 +100,7 @@ class Backend(ABC):
         self.robot = robot
         self._is_open = False
         self.local_gains_refused = 0
+        self.clear_faults()
 
     # ------------------------------------------------------------------ lifecycle
     @property
@@ -94,6 +112,7 @@ class Backend(ABC):
         if not self._is_open:
             self._open()
             self._is_open = True
+            self.clear_faults()
         return self
 
     def close(self) -> None:
@@ -116,6 +135,8 @@ class Backend(ABC):
         """Read all sensors. Raises `BackendError` if the device gave no feedback."""
         if not self._is_open:
             raise BackendError(f"{type(self).__name__}: read on a closed backend")
+        if self._faulty:
+            return self._faulty_read()
         return self._read()
 
     def write(self, tau: np.ndarray, brake: bool,
@@ -141,6 +162,60 @@ class Backend(ABC):
                 return
             self.local_gains_refused += 1
         self._write(tau, brake)
+
+    # ------------------------------------------------------------ fault injection
+    def inject_fault(self, fault: Fault) -> None:
+        """Make the readings faulty from the next `read()` on (module docstring). The CAN
+        kinds go to `_inject_fault`; a kind that is not the device's (game-stall,
+        overrun, servo-kill) or a joint this robot lacks is a `ValueError`."""
+        kind = fault.kind
+        if kind in CAN_KINDS:
+            self._inject_fault(fault)
+            return
+        if kind not in SENSOR_KINDS:
+            raise ValueError(f"{kind} is not a device fault: the game loop or the real-time "
+                             f"driver makes it, not {type(self).__name__}")
+        if kind == "nan-sensor":
+            self._nan_sensor = True
+        elif kind == "force-spike":
+            self._force_spikes += 1
+        elif kind == "encoder-jump":
+            j, nv = fault.joint, self.robot.nv
+            if not 0 <= j < nv:
+                raise ValueError(f"{fault.token()}: {self.robot.name} has joints 1–{nv}, "
+                                 f"not {j + 1}")
+            r = self.robot
+            self._q_offset[j] += float(r.hard_upper[j] - r.hard_lower[j]) \
+                + ENCODER_JUMP_MARGINS * IMPLAUSIBLE_MARGIN_RAD
+        else:  # feedback-loss
+            self._feedback_lost = True
+        self._faulty = True
+
+    def clear_faults(self) -> None:
+        """Forget injected sensor faults (a re-opened device reads true again)."""
+        self._faulty = False
+        self._nan_sensor = False
+        self._force_spikes = 0
+        self._feedback_lost = False
+        self._q_offset = np.zeros(self.robot.nv)
+
+    def _faulty_read(self) -> Sensors:
+        if self._feedback_lost:
+            raise BackendError(f"{type(self).__name__}: no reading (feedback-loss injected)")
+        s = self._read()
+        if self._force_spikes:
+            self._force_spikes -= 1
+            s.force_n = np.array([0.0, 0.0, FORCE_SPIKE_N])
+        if self._nan_sensor:
+            s.force_n = np.array(s.force_n, dtype=float)
+            s.force_n[0] = math.nan
+        if self._q_offset.any():
+            s.q = s.q + self._q_offset
+        return s
+
+    def _inject_fault(self, fault: Fault) -> None:
+        """Make a CAN fault (bus-off, emcy, power-cut): only a CAN backend can."""
+        raise ValueError(f"{fault.kind} needs --device can-emu")
 
     def set_human(self, human: HumanInput) -> None:  # noqa: B027 - optional hook
         """Set the simulated patient's hand; real hardware has a real one and ignores it."""

@@ -5,6 +5,11 @@ evaluates them at 1 kHz as a Cartesian force F(x, v, t) [N] at the handle and ma
 joint torques with tau = J(q).T @ F. Gravity compensation is the one joint-space term.
 Fields compose by summing: `a + b` is a `FieldSet`.
 
+Each field also reports the stiffness it renders where the handle is
+(`active_stiffness_n_per_m`: a wall only in contact, a spring outside its dead band), and
+a set can render its stiff fields scaled (`FieldSet.force_scaled`): the servo holds their
+sum under the passivity bound at the current posture (`device.passivity`).
+
 Every parameter is checked at construction: a non-finite value, a negative stiffness or
 damping, a zero normal or an empty box raise `ValueError` there, so a bad field never
 reaches the loop. Evaluation works on Python floats (x, v as 3-tuples): for 3-vectors
@@ -90,10 +95,22 @@ class Field:
     code: ClassVar[int] = -1
     #: The attribute `check_stiffness` reads as the field's stiffness magnitude [N/m].
     stiffness_attr: ClassVar[str] = "stiffness_n_per_m"
+    #: Whether the field has a stiffness (its force depends on the position): the part
+    #: the servo scales when the summed stiffness exceeds the bound at the posture.
+    stiff: ClassVar[bool] = False
 
     def force(self, x: Vec, v: Vec, t: float) -> Vec:
         """Cartesian force [N] at handle position x [m], velocity v [m/s], time t [s]."""
         raise NotImplementedError
+
+    def active_stiffness_n_per_m(self, x: Vec, t: float) -> float:
+        """The stiffness [N/m] the field renders at handle position x [m], time t [s]: an
+        upper bound on the spectral norm of ∂F/∂x there, the stiffest it is along any
+        direction (a wall not in contact, a spring inside its dead band: 0; otherwise its
+        k). Norms add (the triangle inequality), so the sum over a set bounds the set's,
+        which the servo holds under the passivity bound at the posture
+        (`device.passivity`)."""
+        return 0.0
 
     def items(self) -> tuple[Field, ...]:
         return (self,)
@@ -151,6 +168,7 @@ class Spring(Field):
     dead_band_m: float = 0.0
     local: bool = False
     code: ClassVar[int] = 1
+    stiff: ClassVar[bool] = True
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "target", _vec("Spring.target", self.target))
@@ -190,6 +208,19 @@ class Spring(Field):
             if mag2 >= self.max_force_n * self.max_force_n * (1.0 - 1e-9):
                 return (0.0, 0.0)
         return (k, b)
+
+    def active_stiffness_n_per_m(self, x: Vec, t: float) -> float:
+        """k, or 0 inside the dead band (the cap is not credited: under it the tangential
+        stiffness is cap/d < k and the radial one 0, so k bounds both)."""
+        db = self.dead_band_m
+        if db > 0.0:
+            tx, ty, tz = self.target
+            vx, vy, vz = self.target_velocity
+            s = min(max(t - self.t_ref_s, 0.0), self.move_duration_s)
+            ex, ey, ez = tx + vx * s - x[0], ty + vy * s - x[1], tz + vz * s - x[2]
+            if ex * ex + ey * ey + ez * ez <= db * db:
+                return 0.0
+        return self.stiffness_n_per_m
 
     def force(self, x: Vec, v: Vec, t: float) -> Vec:
         k, b = self.stiffness_n_per_m, self.damping_ns_per_m
@@ -275,6 +306,7 @@ class PlaneWall(Field):
     stiffness_n_per_m: float
     damping_ns_per_m: float = 0.0
     code: ClassVar[int] = 4
+    stiff: ClassVar[bool] = True
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "point", _vec("PlaneWall.point", self.point))
@@ -287,6 +319,13 @@ class PlaneWall(Field):
             "PlaneWall.stiffness_n_per_m", self.stiffness_n_per_m, MAX_STIFFNESS_N_PER_M))
         object.__setattr__(self, "damping_ns_per_m", _nonneg(
             "PlaneWall.damping_ns_per_m", self.damping_ns_per_m, MAX_DAMPING_NS_PER_M))
+
+    def active_stiffness_n_per_m(self, x: Vec, t: float) -> float:
+        """k while the handle is in the wall (penetration > 0), else 0."""
+        nx, ny, nz = self.normal
+        px, py, pz = self.point
+        d = (px - x[0]) * nx + (py - x[1]) * ny + (pz - x[2]) * nz
+        return self.stiffness_n_per_m if d > 0.0 else 0.0
 
     def force(self, x: Vec, v: Vec, t: float) -> Vec:
         nx, ny, nz = self.normal
@@ -313,6 +352,7 @@ class BoxWall(Field):
     stiffness_n_per_m: float
     damping_ns_per_m: float = 0.0
     code: ClassVar[int] = 5
+    stiff: ClassVar[bool] = True
 
     def __post_init__(self) -> None:
         lo = _vec("BoxWall.lower", self.lower)
@@ -325,6 +365,15 @@ class BoxWall(Field):
             "BoxWall.stiffness_n_per_m", self.stiffness_n_per_m, MAX_STIFFNESS_N_PER_M))
         object.__setattr__(self, "damping_ns_per_m", _nonneg(
             "BoxWall.damping_ns_per_m", self.damping_ns_per_m, MAX_DAMPING_NS_PER_M))
+
+    def active_stiffness_n_per_m(self, x: Vec, t: float) -> float:
+        """k while the handle is outside the box on any axis (its stiffness matrix is k on
+        each axis it is out on: largest eigenvalue k), else 0."""
+        lo, hi = self.lower, self.upper
+        for i in range(3):
+            if x[i] < lo[i] or x[i] > hi[i]:
+                return self.stiffness_n_per_m
+        return 0.0
 
     def force(self, x: Vec, v: Vec, t: float) -> Vec:
         k, b = self.stiffness_n_per_m, self.damping_ns_per_m
@@ -368,6 +417,7 @@ class Channel(Field):
     half_width_m: float = 0.0
     max_force_n: float = math.inf
     code: ClassVar[int] = 6
+    stiff: ClassVar[bool] = True
 
     def __post_init__(self) -> None:
         a = _vec("Channel.start", self.start)
@@ -384,6 +434,15 @@ class Channel(Field):
                                                          self.half_width_m, 1.0))
         object.__setattr__(self, "max_force_n",
                            _positive_or_inf("Channel.max_force_n", self.max_force_n))
+
+    def active_stiffness_n_per_m(self, x: Vec, t: float) -> float:
+        """k once the handle is more than `half_width_m` off the segment (across the
+        channel k, along it at most k·(d − w)/d), else 0."""
+        px, py, pz = closest_on_segment(self.start, self.end, x)
+        ex, ey, ez = px - x[0], py - x[1], pz - x[2]
+        w = self.half_width_m
+        d2 = ex * ex + ey * ey + ez * ez
+        return self.stiffness_n_per_m if d2 > w * w and d2 > 0.0 else 0.0
 
     def force(self, x: Vec, v: Vec, t: float) -> Vec:
         px, py, pz = closest_on_segment(self.start, self.end, x)
@@ -448,6 +507,7 @@ class ErrorAugmentation(Field):
     max_error_m: float = 0.05
     code: ClassVar[int] = 8
     stiffness_attr: ClassVar[str] = "gain_n_per_m"
+    stiff: ClassVar[bool] = True
 
     def __post_init__(self) -> None:
         a = _vec("ErrorAugmentation.start", self.start)
@@ -470,6 +530,16 @@ class ErrorAugmentation(Field):
         object.__setattr__(self, "dead_band_m", _in_range(
             "ErrorAugmentation.dead_band_m", self.dead_band_m,
             0.0, self.max_error_m, "m", hi_open=True, why=" (below max_error_m)"))
+
+    def active_stiffness_n_per_m(self, x: Vec, t: float) -> float:
+        """|gain| (a negative stiffness, counted by its magnitude as `check_stiffness`
+        does) once the hand is beyond the dead band; beyond max_error_m the force's
+        magnitude stops growing and its direction turns at F/e ≤ gain: gain bounds both."""
+        px, py, pz = closest_on_segment(self.start, self.end, x)
+        rx, ry, rz = x[0] - px, x[1] - py, x[2] - pz
+        e2 = rx * rx + ry * ry + rz * rz
+        db = self.dead_band_m
+        return self.gain_n_per_m if e2 > db * db and e2 > 0.0 else 0.0
 
     def force(self, x: Vec, v: Vec, t: float) -> Vec:
         px, py, pz = closest_on_segment(self.start, self.end, x)
@@ -535,6 +605,8 @@ class FieldSet(Field):
                              f"arm={arm:g}; each must be <= 1")
         forces = tuple(f for f in flat if not isinstance(f, GravityCompensation))
         object.__setattr__(self, "_forces", forces)
+        object.__setattr__(self, "_stiff", tuple(f for f in forces if f.stiff))
+        object.__setattr__(self, "_scaled", tuple((f, f.stiff) for f in forces))
         object.__setattr__(self, "_local", tuple(
             f for f in flat if isinstance(f, Spring) and f.local))
         object.__setattr__(self, "_gravity", (dev, arm))
@@ -546,6 +618,28 @@ class FieldSet(Field):
         fx = fy = fz = 0.0
         for f in self._forces:  # type: ignore[attr-defined]
             a, b, c = f.force(x, v, t)
+            fx += a
+            fy += b
+            fz += c
+        return (fx, fy, fz)
+
+    def active_stiffness_n_per_m(self, x: Vec, t: float) -> float:
+        """The sum of the fields' `active_stiffness_n_per_m` [N/m] at x, t."""
+        k = 0.0
+        for f in self._stiff:  # type: ignore[attr-defined]
+            k += f.active_stiffness_n_per_m(x, t)
+        return k
+
+    def force_scaled(self, x: Vec, v: Vec, t: float, scale: float) -> Vec:
+        """`force` with the stiff fields' forces (`Field.stiff`: springs, walls, channels,
+        error augmentation — with their damping) multiplied by `scale`; dampers and
+        constant forces as they are. Summed in the same order as `force`, so scale 1
+        gives the same floats."""
+        fx = fy = fz = 0.0
+        for f, stiff in self._scaled:  # type: ignore[attr-defined]
+            a, b, c = f.force(x, v, t)
+            if stiff:
+                a, b, c = a * scale, b * scale, c * scale
             fx += a
             fy += b
             fz += c

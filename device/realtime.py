@@ -22,6 +22,22 @@ which on the 2-core benchmark machine cut the period jitter p99 several-fold.
 
 `mode="thread"` runs the same loop in a thread of the calling process — the baseline the
 benchmark compares against.
+
+Fault injection (`ServoSpec.faults`, `device.faults`): the servo loop fires each backend
+fault (`device.faults.BACKEND_KINDS`) into its backend at the first tick at or after its
+servo time, and `overrun` makes that tick's period `OVERRUN_PERIOD_S` (15 ms) long by
+sleeping through it; each fault's firing time travels back in the state block
+(`RealtimeDriver.injected`). A simulated plant waits for the loop, where a late period
+is no hazard and only counted (`device.servo`); so that the injected one meets the stop
+hardware gets, the servo judges its periods as hardware's from the overrun's tick on
+(`ServoSpec.hardware_timing` does so from the start — not the default, since the
+start-up's own late periods would then stop a session before its injection).
+`servo-kill` is the game side's: the first
+`read()` that sees the servo time at or after T kills the servo process (SIGKILL, no
+`finally`, as a crash) and from then on reads a fault, "servo process not responding",
+with that stop as an event at the servo time it was seen (`Reason.SERVO_LOST`); nothing
+the game sends can release it. `record_injection` lets the game note a fault it made
+itself (the window's game-stall).
 """
 
 from __future__ import annotations
@@ -40,6 +56,14 @@ from typing import Any
 import numpy as np
 
 from device.backend import HumanInput
+from device.faults import (
+    BACKEND_KINDS,
+    KINDS,
+    OVERRUN_PERIOD_S,
+    Fault,
+    FaultSchedule,
+    check_supported,
+)
 from device.fields import (
     MAX_FIELDS,
     SLOT_FLOATS,
@@ -63,7 +87,8 @@ F_SIZE = MAX_FIELDS * SLOT_FLOATS
 (S_T, S_TICKS, S_X, S_XD, S_F, S_GRIP, S_GRIP_N, S_STATUS, S_REASON, S_HOLDING, S_GAIN,
  S_EVENTS, S_PERIOD, S_PERIOD_MAX, S_LATE, S_ALIVE, S_FIELD_VER, S_FIELD_ERR) = (
     0, 1, 2, 5, 8, 11, 12, 13, 14, 15, 16, 17, 18, 19, 20, 21, 22, 23)
-S_HEAD = 24
+S_INJECTED = 24  # one slot per fault kind: the servo time it fired (NaN: not yet)
+S_HEAD = S_INJECTED + len(KINDS)
 EV_SLOTS, EV_SIZE = 8, 5
 
 
@@ -90,6 +115,12 @@ class ServoSpec:
     #: scheduling). The loop sleeps most of each period (spin ≤ spin_s plus the tick), so
     #: it never starves the game; the kernel's RT throttling caps it at 95 % regardless.
     rt_priority: int = 20
+    #: faults to inject (`device.faults`): backend kinds and overrun fire in the loop
+    faults: tuple[Fault, ...] = ()
+    #: treat the plant as hardware from the start (its time runs while the loop is late,
+    #: so a late period is a protective stop) even on the simulator; an injected overrun
+    #: does so from its own tick on
+    hardware_timing: bool = False
 
 
 @dataclass
@@ -123,6 +154,8 @@ def _build_core(spec: ServoSpec):
     else:
         raise ValueError(f"unknown backend {spec.backend!r}; known backends: sim, can-emu, "
                          f"can")
+    if spec.hardware_timing:
+        backend.plant_runs_between_ticks = True  # before the core reads it
     backend.open()
     return ServoCore(backend, spec.safety, spec.dt_s)
 
@@ -134,7 +167,12 @@ class _StatePublisher:
         self.block = block
         self.nv = nv
         self.buf = np.zeros(state_size(nv))
+        self.buf[S_INJECTED:S_HEAD] = math.nan
         self._events_seen = 0
+
+    def injected(self, fault: Fault, t: float) -> None:
+        """Fault `fault` fired at servo time t [s] (published with the next state)."""
+        self.buf[S_INJECTED + KINDS.index(fault.kind)] = t
 
     def publish(self, core, ticks: int, period: float, period_max: float, late: int,
                 field_ver: float, field_err: float) -> None:
@@ -243,6 +281,8 @@ def run_servo_loop(spec: ServoSpec, names: _Names, parent_alive=None,
         peer_lost_at = math.inf
         perf = time.perf_counter
         sleep = time.sleep
+        faults = FaultSchedule(spec.faults, kinds=BACKEND_KINDS + ("overrun",))
+        overrun_at = math.inf
         if own_process:
             gc.disable()
         # non-finite values are the safety layer's to catch, tick by tick; numpy's warnings
@@ -279,9 +319,26 @@ def run_servo_loop(spec: ServoSpec, names: _Names, parent_alive=None,
                                      Status.PROTECTIVE_STOP)
                 elif t - peer_lost_at > spec.peer_grace_s:
                     break
+            if t >= faults.next_t:
+                for f in faults.due(t):
+                    if f.kind == "overrun":
+                        overrun_at = wake
+                        # judged as on hardware from here on, whatever the plant: the
+                        # injected late period must meet the stop hardware gets
+                        core._overrun_matters = True
+                    else:
+                        core.backend.inject_fault(f)
+                    publisher.injected(f, t)
             core.tick(t, period if k > 1 else None)
             publisher.publish(core, k, period, period_max, late, commands.seen[C_FIELD_VER],
                               commands.field_err)
+            if overrun_at != math.inf:  # this period lasts OVERRUN_PERIOD_S
+                end = overrun_at + OVERRUN_PERIOD_S
+                overrun_at = math.inf
+                if end - perf() > spin:
+                    sleep(end - perf() - spin)
+                while perf() < end:
+                    pass
             if n_rec < spec.record:
                 rec_period[n_rec] = period
                 rec_work[n_rec] = perf() - wake
@@ -349,6 +406,10 @@ class RealtimeDriver:
         self._last_ticks = -1.0
         self._last_change = 0.0
         self.nv = 0
+        self._kill = FaultSchedule(self.spec.faults, kinds=("servo-kill",))
+        #: faults the game side made: (fault, servo time [s]) — servo-kill, game-stall
+        self._game_injected: list[tuple[Fault, float]] = []
+        self._lost: StopEvent | None = None
 
     # ------------------------------------------------------------------ lifecycle
     def open(self) -> RealtimeDriver:
@@ -358,6 +419,12 @@ class RealtimeDriver:
 
         self.robot = load_robot(self.spec.robot, **dict(self.spec.robot_options))
         self.nv = self.robot.nv
+        check_supported(self.spec.faults, device=self.spec.backend, realtime=True,
+                        nv=self.nv)
+        if self.mode == "thread" and any(f.kind == "servo-kill" for f in self.spec.faults):
+            raise ValueError("servo-kill needs mode='process': a thread cannot be killed")
+        self._kill = FaultSchedule(self.spec.faults, kinds=("servo-kill",))
+        self._game_injected, self._lost = [], None
         self._cbuf = np.zeros(C_SIZE)  # fresh counters: a reopened driver starts clean
         self._cbuf[C_H_FMAX] = 60.0
         self._last_ticks, self._last_change = -1.0, time.monotonic()
@@ -492,15 +559,57 @@ class RealtimeDriver:
             events.append(StopEvent(float(s[j]), int(s[j + 1]), Reason(int(s[j + 2])),
                                     Status(int(s[j + 3])), float(s[j + 4])))
         status, reason = Status(int(s[S_STATUS])), Reason(int(s[S_REASON]))
+        if self._kill and float(s[S_T]) >= self._kill.next_t:
+            self._kill_servo(self._kill.due(float(s[S_T])))
+            now = time.monotonic()
         alive = self._worker is not None and self._worker.is_alive() and s[S_ALIVE] == 1.0
         if not alive or now - self._last_change > self.stale_s:
             status, reason = Status.FAULT, Reason.SERVO_LOST
+            if self._lost is None:  # the game side's stop: an event at the time seen
+                self._lost = StopEvent(self._servo_time(now), LEVEL_SOFTWARE,
+                                       Reason.SERVO_LOST, Status.FAULT)
+        if self._lost is not None:
+            events.append(self._lost)
         return HandState(
             t=float(s[S_T]), position=s[S_X:S_X + 3].copy(), velocity=s[S_XD:S_XD + 3].copy(),
             force=s[S_F:S_F + 3].copy(), grip=float(s[S_GRIP]), grip_force_n=float(s[S_GRIP_N]),
             q=s[o:o + nv].copy(), v=s[o + nv:o + 2 * nv].copy(),
             tau=s[o + 2 * nv:o + 3 * nv].copy(), status=status.label, reason=reason.text,
             holding=bool(s[S_HOLDING]), field_gain=float(s[S_GAIN]), events=tuple(events))
+
+    def _servo_time(self, now: float) -> float:
+        """The servo time [s] at monotonic time `now`, from the newest state seen."""
+        return float(self._sbuf[S_T]) + max(0.0, now - self._last_change)
+
+    def _kill_servo(self, faults: tuple[Fault, ...]) -> None:
+        """servo-kill: SIGKILL the servo process (no `finally` runs: a crash) and wait
+        until it is gone."""
+        worker = self._worker
+        t = self._servo_time(time.monotonic())
+        for f in faults:
+            self._game_injected.append((f, t))
+        if worker is not None and worker.is_alive() and worker.pid is not None:
+            os.kill(worker.pid, signal.SIGKILL)
+            worker.join(timeout=2.0)
+
+    def record_injection(self, fault: Fault) -> None:
+        """Note a fault the game made itself (the window's game-stall) at the servo time
+        now, so that it shows in `injected`."""
+        self._game_injected.append((fault, self._servo_time(time.monotonic())))
+
+    @property
+    def injected(self) -> list[tuple[Fault, float]]:
+        """Each fault fired so far and the servo time [s] it fired, in time order: those of
+        the servo loop (from the state block) and the game side's."""
+        out = list(self._game_injected)
+        if getattr(self, "_sbuf", None) is None:  # never opened
+            return out
+        fired = self._sbuf[S_INJECTED:S_HEAD]
+        for f in self.spec.faults:
+            t = float(fired[KINDS.index(f.kind)])
+            if f.kind in BACKEND_KINDS + ("overrun",) and math.isfinite(t):
+                out.append((f, t))
+        return sorted(out, key=lambda ft: ft[1])
 
     def loop_stats(self) -> dict[str, float]:
         """Live loop figures: ticks, last and max period [s], periods later than 2 ms,

@@ -2,8 +2,9 @@
 
 `ServoCore.tick(t)` is one servo period, the same code in both drivers:
 
-    read backend → safety checks → evaluate the field → tau = J.T @ F (+ gravity)
-    → clamp to tau_max → write backend
+    read backend → safety checks → evaluate the field (stiff part scaled to the
+    passivity bound at the posture) → tau = J.T @ F (+ gravity) → clamp to tau_max
+    → passivity observer (+ its damping, fitted to tau_max) → write backend
 
 When the safety layer says the device may not move, the tick writes zero torque with the
 brake engaged instead. The game watchdog lives here: if the game has not refreshed its
@@ -30,6 +31,22 @@ the motor's own control rate on its fresh position instead of on a 1-period-old 
 Not sent while the torque is being fitted into its limits, inside a spring's dead band
 or while its force cap holds, or with the brake.
 
+**Passivity** (`device.passivity`). A field is refused at `set_field` when it alone is
+stiffer than `Robot.max_stiffness_n_per_m` (0.9 × the bound at home); in the tick, the
+stiffness of everything active (`Field.active_stiffness_n_per_m`: a wall in contact, a
+spring outside its dead band, …, times the watchdog gain) is summed and held under 0.9 ×
+the passivity bound at the current posture, K_pass(q) = 2/(T·λ_max(J B⁻¹ Jᵀ)): above it
+the stiff fields' force (springs, walls, channels, error augmentation) is scaled by
+0.9·K_pass(q)/K_sum — at once, and back up at the fade-in rate, so the force never steps
+up; dampers, constant forces and gravity compensation are never scaled, so the arm does
+not drop — and `Reason.STIFFNESS_SCALED` is logged once per episode (status ok). Then a
+passivity observer sums, per period, the energy the drives' held torque injected beyond
+the continuous-time law it samples, less what the joints' viscous friction dissipated;
+while that tank (1 mJ, full at release) is empty, the passivity controller adds a joint
+damping −α·q̇, α = −E/(T·|q̇|²) ≤ α_max, fitted into the torque limits, and logs
+`Reason.PASSIVITY_DAMPING` once per episode. Under the bound and with the tank not empty
+the torque is the same, bit for bit, as without either.
+
 A late period (over `overrun_s`) is a protective stop when the backend's plant runs
 between ticks (hardware); a simulated plant waits for the loop, so there it is only
 counted. `LockstepDriver` advances the core `n` ticks per `step(n)` in the caller's thread; time
@@ -45,9 +62,17 @@ import numpy as np
 
 from device.backend import Backend, BackendError, HumanInput
 from device.fields import Field, FieldSet, as_field_set, check_stiffness
+from device.passivity import (
+    ENERGY_TANK_J,
+    STIFFNESS_MARGIN,
+    alpha_max_nms_per_rad,
+    control_damping,
+    observe_energy,
+    stiffness_scale_at,
+)
 from device.robots.base import Robot
 from device.safety import SafetyConfig, SafetyMonitor
-from device.state import LEVEL_SOFTWARE, HandState, Reason, Status
+from device.state import LEVEL_SOFTWARE, HandState, Reason, Status, StopEvent
 
 
 def fit_torque(tau_g: np.ndarray, tau_f: np.ndarray, tau_max: list[float]) -> np.ndarray:
@@ -64,6 +89,10 @@ def fit_torque(tau_g: np.ndarray, tau_f: np.ndarray, tau_max: list[float]) -> np
     ratio = max(abs(a) / b for a, b in zip(tau.tolist(), tau_max, strict=True))
     return tau / ratio if ratio > 1.0 else tau
 
+
+#: A passivity episode (stiffness scaled, or damping added) ends after this long without
+#: either [s]; its event is logged once, when it starts.
+PASSIVITY_EPISODE_QUIET_S = 1.0
 
 #: Null-space posture of redundant robots: natural frequency [Hz] and damping ratio per
 #: joint, and gain floors [N·m/rad], [N·m·s/rad].
@@ -165,6 +194,24 @@ class ServoCore:
         #: local joint gains (kp, kd) sent with the last torque, or None (see below)
         self.local_gains: tuple[np.ndarray, np.ndarray] | None = None
         self._local_capable = bool(backend.supports_local_gains)
+        # passivity (see "Passivity" in the module docstring and device.passivity); the
+        # two switches exist to reproduce the behaviour without them in tests
+        self.passivity_scaling = True
+        self.passivity_control = True
+        self._inv_viscous_l = (1.0 / self.robot.viscous).tolist()
+        #: summed stiffness [N/m] below which no posture needs its bound evaluated
+        self._k_floor = STIFFNESS_MARGIN * self.robot.passivity_bound_floor_n_per_m(self.dt_s)
+        self._viscous_l = self.robot.viscous.tolist()
+        self.alpha_max = alpha_max_nms_per_rad(self.robot.spec.armature, self.dt_s)
+        #: the factor on the stiff fields' force (1: the field as it is)
+        self.stiffness_scale = 1.0
+        #: the observer's energy [J] and the controller's damping of the last tick
+        self.passivity_energy_j = ENERGY_TANK_J
+        self.passivity_alpha = 0.0
+        self._pc_prev: tuple[list[float], list[float], list[float]] | None = None
+        self._v_prev = np.zeros(nv)  # the joint velocity read last tick (local gains)
+        self._episode_t = {Reason.STIFFNESS_SCALED: -math.inf,
+                           Reason.PASSIVITY_DAMPING: -math.inf}
 
     # ---------------------------------------------------------------- commands
     def set_field(self, field: Field, t: float | None = None, release: bool = True) -> None:
@@ -184,7 +231,11 @@ class ServoCore:
             # fade from exactly what the device renders now — also in the middle of an
             # earlier fade — to the new field: the step between them, evaluated at the
             # last reading, decays to zero over fade_in_s
-            nx, ny, nz = fs.force(self.x.tolist(), self.xd.tolist(), t)
+            # (the new field as this tick's stiffness scale renders it: the step is then
+            # only the fields' difference, not the scale's)
+            xl, vl, scale = self.x.tolist(), self.xd.tolist(), self.stiffness_scale
+            nx, ny, nz = (fs.force(xl, vl, t) if scale == 1.0
+                          else fs.force_scaled(xl, vl, t, scale))
             ox, oy, oz = self._f_out
             (gd, ga), (od, oa) = fs.gravity, self._g_out
             self._fade = ((ox - nx, oy - ny, oz - nz), (od - gd, oa - ga))
@@ -249,7 +300,13 @@ class ServoCore:
             return
         self.gain = gain
         xl, vl = x.tolist(), xd.tolist()
-        fx, fy, fz = self.field.force(xl, vl, t)
+        field = self.field
+        scale = self._scale_stiffness(J, gain * field.active_stiffness_n_per_m(xl, t), t,
+                                      dt_tick)
+        if scale == 1.0:
+            fx, fy, fz = field.force(xl, vl, t)
+        else:
+            fx, fy, fz = field.force_scaled(xl, vl, t, scale)
         g_dev, g_arm = self._grav
         if self._fade is not None:  # cross-fade after a switch
             a = self._blend_alpha(t)
@@ -282,6 +339,7 @@ class ServoCore:
                 self.saturated_ticks += 1
                 saturated = True
                 break
+        tau = self._observe_and_control(t, q, v, tau, dt_tick)
         self.tau = tau
         self.holding = False
         local = None
@@ -289,9 +347,77 @@ class ServoCore:
             lg = self.field.local_gains(xl, vl, t)
             if lg is not None and (lg[0] > 0.0 or lg[1] > 0.0):
                 jj = np.einsum("ij,ij->j", J, J)  # diag(JᵀJ) [m²/rad²]
-                local = (gain * lg[0] * jj, gain * lg[1] * jj)
+                g = gain * scale  # the spring's stiffness as the tick renders it
+                local = (g * lg[0] * jj, g * lg[1] * jj)
         self.local_gains = local
         self._write(tau, False, local)
+
+    def _scale_stiffness(self, J: np.ndarray, k_sum: float, t: float, dt_tick: float
+                         ) -> float:
+        """The factor on the stiff fields' force this tick: the summed stiffness `k_sum`
+        [N/m] (watchdog gain included) against 0.9 × the passivity bound at the posture
+        whose Jacobian is J. Falls at once (a smaller force, the safe direction), rises
+        back at the fade-in rate (never a step up); an episode's first tick logs
+        `Reason.STIFFNESS_SCALED` with the scale."""
+        target = 1.0
+        if k_sum > self._k_floor and self.passivity_scaling:
+            target = stiffness_scale_at(J.tolist(), self._inv_viscous_l, self.dt_s, k_sum)
+        s = self.stiffness_scale
+        if target < 1.0 or s < 1.0:
+            s = min(target, s + dt_tick / self.config.fade_in_s)
+            if s < 1.0:
+                self._episode(t, Reason.STIFFNESS_SCALED, s)
+            self.stiffness_scale = s
+        return s
+
+    def _observe_and_control(self, t: float, q: np.ndarray, v: np.ndarray, tau: np.ndarray,
+                             dt_tick: float) -> np.ndarray:
+        """The passivity observer's step on the period just ended and the controller's
+        damping for the next one (`device.passivity`); returns the torque to write.
+
+        The port torque is everything the tick renders (the field's JᵀF, the null-space
+        posture, gravity compensation, after the torque fit): its law at this reading is
+        `tau`, and what the drives hold is that plus the controller's damping −α·q̇,
+        itself fitted into the torque limits. Gravity compensation's large but smooth
+        torque costs the observer nothing: only its change over a period enters ΔE (its
+        own zero-order-hold leak, ½Δqᵀ(∂τ_g/∂q)Δq, ~1 % of a stiff wall's)."""
+        lawl, ql = tau.tolist(), q.tolist()
+        energy = self.passivity_energy_j
+        prev = self._pc_prev
+        if prev is not None and dt_tick > 0.0:
+            qp, lp, hp = prev
+            if self.local_gains is not None:
+                # the joints' own loops added kp·(q_n−1 − q) + kd·(v_n−1 − v) over the
+                # period: its mean, ½(kp·Δq + kd·Δv), did not do the work hp did
+                kp, kd = self.local_gains
+                hp = (np.asarray(hp) - 0.5 * (kp * (q - np.asarray(qp))
+                                              + kd * (v - self._v_prev))).tolist()
+            energy = observe_energy(energy, lp, lawl, hp, qp, ql, self._viscous_l, dt_tick)
+            self.passivity_energy_j = energy
+        alpha = 0.0
+        held = lawl
+        if energy < 0.0 and self.passivity_control:
+            alpha = control_damping(energy, v.tolist(), self.dt_s, self.alpha_max)
+            if alpha > 0.0:
+                tau_pc = -alpha * v
+                out = tau + tau_pc
+                if np.any(np.abs(out) > self.tau_max):  # fit the damping, keep the rest
+                    out = fit_torque(tau, tau_pc, self._tau_max_l)
+                tau = out
+                held = tau.tolist()
+                self._episode(t, Reason.PASSIVITY_DAMPING, energy)
+        self.passivity_alpha = alpha
+        self._pc_prev = (ql, lawl, held)
+        if self._local_capable:
+            self._v_prev = v.copy()
+        return tau
+
+    def _episode(self, t: float, reason: Reason, detail: float) -> None:
+        """Log `reason` (status ok: the device keeps moving) at the first tick of an
+        episode: after PASSIVITY_EPISODE_QUIET_S without it, or the first ever."""
+        if t - self._episode_t[reason] > PASSIVITY_EPISODE_QUIET_S:
+            self.safety._log(StopEvent(t, LEVEL_SOFTWARE, reason, Status.OK, detail))
+        self._episode_t[reason] = t
 
     def _blend_alpha(self, t: float) -> float:
         return min(1.0, (t - self.t_switch) / self.config.fade_in_s)
@@ -308,6 +434,11 @@ class ServoCore:
 
     def _hold(self) -> None:
         self._f_out, self._g_out = (0.0, 0.0, 0.0), (0.0, 0.0)
+        # braked: the observer restarts with a full tank when the device is released
+        self._pc_prev = None
+        self.passivity_energy_j = ENERGY_TANK_J
+        self.passivity_alpha = 0.0
+        self.stiffness_scale = 1.0
         self.tau = self._zero
         self.gain = 0.0
         self.holding = True

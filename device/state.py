@@ -27,7 +27,9 @@ class Status(IntEnum):
 
 
 class Reason(IntEnum):
-    """Why the device stopped (or was released); the code travels through shared memory."""
+    """Why the device stopped (or was released, or adapted what it renders without stopping:
+    `STIFFNESS_SCALED`, `PASSIVITY_DAMPING`, logged with status ok); the code travels
+    through shared memory."""
 
     NONE = 0
     TORQUE_NONFINITE = 1
@@ -48,6 +50,8 @@ class Reason(IntEnum):
     BUS_ERROR = 16
     POWER_CUT = 17
     DRIVE_STATE = 18
+    STIFFNESS_SCALED = 19
+    PASSIVITY_DAMPING = 20
 
     @property
     def text(self) -> str:
@@ -74,6 +78,10 @@ _REASON_TEXT = {
     Reason.BUS_ERROR: "CAN bus error or bus-off",
     Reason.POWER_CUT: "motor power cut (hard-wired emergency stop?)",
     Reason.DRIVE_STATE: "a drive left operation enabled",
+    Reason.STIFFNESS_SCALED: "fields' summed stiffness above the passivity bound at this "
+                             "posture: stiff fields scaled down (the detail is the scale)",
+    Reason.PASSIVITY_DAMPING: "passivity observer: the rendering generated energy; damping "
+                              "added (the detail is the energy in J)",
 }
 
 #: Safety levels after seed 000 (000_8f88779017f90984.txt, section 3.1).

@@ -10,13 +10,17 @@ behind the PIN) at the display's pace while each scene steps its own logic at th
 patient the therapist handed the patient's side to. The device is the simulated robot in
 its own real-time servo process (`device.realtime.RealtimeDriver`), opened when a task
 starts and closed when it ends; tests inject a lockstep driver factory
-`factory(robot, seed, safety)` and render off-screen (`surface=`).
+`factory(robot, seed, safety)` and render off-screen (`surface=`). `inject` (`--inject`,
+`device.faults`) hands faults to each task's device, fired at T of its servo time; the
+game-stall is the frame loop's own (`_game_stalled`).
 
 Nothing the records do ends the window: each recorded session writes through a
 `game.recorder.BackgroundRecorder` (in a thread of its own: queued, retried, rescued to
 JSON at close), and any
 other database error a scene meets is caught here, shown in a strip at the top of the
-screen and the scene goes on (a scene that cannot be entered leads to the title).
+screen and the scene goes on (a scene that cannot be entered leads to the title). A
+records file that cannot be used at all is refused at `start()` and the window runs the
+refusal screen of `game.refusal` instead of the scenes, touching nothing.
 Closing the window while a session is open (a device is running, or a patient's plan is
 under way) asks for a confirmation on the keyboard (Y closes, N or Esc goes on), so a
 click can never confirm it.
@@ -65,32 +69,42 @@ DB_ERROR_SHOWN_S = 15.0
 
 
 def realtime_driver(robot: str, seed: int, safety: Any = None, device: str = "sim",
-                    config_path: str | None = None) -> Any:
+                    config_path: str | None = None, inject: tuple[Any, ...] = ()) -> Any:
     """The device in its real-time servo process: the simulator, the CAN master against
-    the drive emulator ("can-emu"), or real drives ("can", described by `config_path`)."""
+    the drive emulator ("can-emu"), or real drives ("can", described by `config_path`);
+    `inject`: `device.faults.Fault`s its servo loop and driver fire (`device.realtime`)."""
     from device.realtime import RealtimeDriver, ServoSpec
     from device.safety import SafetyConfig
 
     return RealtimeDriver(ServoSpec(robot=robot, seed=seed, backend=device,
                                     config_path=config_path,
-                                    safety=safety or SafetyConfig())).open()
+                                    safety=safety or SafetyConfig(),
+                                    faults=tuple(inject))).open()
 
 
 class App:
+    #: why the records file was refused at `start()` (one line naming the file), or None
+    records_refused: str | None = None
+
     def __init__(self, robot: str = "rehab3d", seed: int = 0,
                  driver_factory: Callable[..., Any] = realtime_driver,
                  surface: pygame.Surface | None = None, sound: bool = True,
                  db_path: str | Path | None = None,
                  pin_clock: Callable[[], float] = time.monotonic,
-                 device: str = "sim", config_path: str | None = None) -> None:
+                 device: str = "sim", config_path: str | None = None,
+                 inject: tuple[Any, ...] = ()) -> None:
         from therapy.records import default_db_path
 
         self.robot = robot
         self.seed = seed
         self.device = device
-        if driver_factory is realtime_driver and (device, config_path) != ("sim", None):
+        #: faults (`device.faults.Fault`) each task's device fires, at T of its servo time
+        self.inject = tuple(inject or ())
+        if driver_factory is realtime_driver and ((device, config_path) != ("sim", None)
+                                                  or self.inject):
             driver_factory = functools.partial(realtime_driver, device=device,
-                                               config_path=config_path)
+                                               config_path=config_path,
+                                               inject=self.inject)
         self.driver_factory = driver_factory
         self._offscreen = surface
         self._sound = sound
@@ -110,6 +124,10 @@ class App:
         self.db_error_t = -float("inf")
         #: the window's close button was pressed while a session is open
         self.confirm_close = False
+        #: --inject game-stall: the fault, and the real-time drivers it stalls / stalled
+        self._stall = next((f for f in self.inject if f.kind == "game-stall"), None)
+        self._stalling: Any = None
+        self._stall_done: Any = None
         self.rescued: list[Path] = []
 
     def open_recorder_records(self) -> Any:
@@ -133,6 +151,8 @@ class App:
 
     def records_problem(self) -> str | None:
         """What to tell the therapist about the records now (None when all is written)."""
+        if self.records_refused is not None:
+            return f"Records refused: {self.records_refused}"
         failing = [r for r in self.recorders if r.failing]
         if failing:
             n = sum(r.pending_trials for r in failing)
@@ -156,15 +176,28 @@ class App:
 
     def open_driver(self, robot: str | None = None, safety: Any = None) -> Any:
         """The device for `robot` (default the app's) with `safety` limits (default the
-        device's own)."""
-        return self.driver_factory(robot or self.robot, self.seed, safety)
+        device's own). With `inject`, the real-time driver fires the faults itself; a
+        lockstep driver (tests' factories) is wrapped in a `device.faults.LockstepInjector`
+        with the faults lockstep can make (not overrun, servo-kill)."""
+        driver = self.driver_factory(robot or self.robot, self.seed, safety)
+        if self.inject and hasattr(driver, "step"):
+            from device.faults import REALTIME_KINDS, LockstepInjector
+
+            driver = LockstepInjector(driver, [f for f in self.inject
+                                               if f.kind not in REALTIME_KINDS], self.device)
+        return driver
 
     def pin_gate(self) -> Any:
-        """The therapist PIN gate (one per app run: its lockout outlives a wrong entry)."""
+        """The therapist PIN gate for the stored credential (made again after the PIN
+        changed, `gate = None`). Its failure count and lock end are kept in the records
+        (`Records.load_lockout` / `save_lockout`) and saved before an answer is shown, so
+        they outlive a wrong entry, a closed window and a killed process; within a run
+        the lock is timed on `pin_clock` (monotonic), across runs on the wall clock."""
         from therapy.auth import PinGate
 
         if self.gate is None:
-            self.gate = PinGate(self.records.get_credential(), self.pin_clock)
+            self.gate = PinGate(self.records.get_credential(), self.pin_clock,
+                                store=self.records)
         return self.gate
 
     def patient_name(self, patient_id: str | None) -> str:
@@ -175,13 +208,25 @@ class App:
         return p["display_name"] or p["id"]
 
     def start(self) -> None:
-        """Open the records (a corrupt, foreign or newer database raises `RecordsError`
-        before any window opens, and is left untouched), then initialise pygame, the
-        window (unless rendering off-screen), UI and assets."""
-        if self.records is None:
-            from therapy.records import Records
+        """Open the records, then initialise pygame, the window (unless rendering
+        off-screen), UI and assets. A records file `therapy.records.Records` refuses (not
+        a database, another program's, damaged or truncated, newer, read-only), or that
+        fails to open, is left untouched: `records_refused` says why (one line, also on
+        stderr), the window opens on the title with it in the records strip, and
+        `game.refusal` runs the scenes (every way on leads to the refusal screen)."""
+        if self.records is None and self.records_refused is None:
+            import sqlite3
 
-            self.records = Records(self.db_path)
+            from therapy.records import Records, RecordsError
+
+            try:
+                self.records = Records(self.db_path)
+            except (RecordsError, sqlite3.Error) as e:
+                msg = " ".join(str(e).split())
+                if str(self.db_path) not in msg:
+                    msg = f"{self.db_path}: {type(e).__name__}: {msg}"
+                self.records_refused = msg
+                print(f"error: {msg}", file=sys.stderr)
         pygame.init()
         if self._offscreen is None:
             self.surface = pygame.display.set_mode(SIZE, pygame.RESIZABLE)
@@ -194,6 +239,14 @@ class App:
         self.size = self.surface.get_size()
         self.ui = pygame_gui.UIManager(self.size, str(ASSETS_DIR / "theme.json"))
         self.assets = Assets.load(sound=self._sound)
+        if self.records_refused is not None:
+            from game.refusal import RefusalManager, RefusalScene
+
+            self.scenes = RefusalManager([TitleScene(self), RefusalScene(self)], "title",
+                                         unlocked=lambda: False,
+                                         on_error=self.report_db_error)
+            self.running = True
+            return
         self.scenes = SceneManager(
             [TitleScene(self), TodayScene(self), PatientScene(self), GameScene(self),
              PlayScene(self), PassiveScene(self), ResultsScene(self), PinScene(self),
@@ -244,7 +297,8 @@ class App:
     def frame(self, dt: float) -> None:
         """One display frame: update the scene and the UI, write what the recorders hold,
         draw both and the records' and the close confirmation's strips."""
-        self._guarded(self.scenes.update, dt)
+        if not self._game_stalled():
+            self._guarded(self.scenes.update, dt)
         for rec in list(self.recorders):
             if rec.ended and rec.pending == 0:
                 rec.close()
@@ -253,6 +307,29 @@ class App:
         self._guarded(self.scenes.draw, self.surface)
         self.ui.draw_ui(self.surface)
         self._draw_strips(self.surface)
+
+    def _game_stalled(self) -> bool:
+        """--inject game-stall on a real-time device: from T of the scene's device time
+        the frame loop stops updating the scene — no field, no keepalive reaches the
+        servo — until the device reports its stop, which the scene then shows; once per
+        device. (A lockstep device stalls in its `LockstepInjector`: the scene steps it.)"""
+        stall = self._stall
+        scenes = getattr(self, "scenes", None)
+        drv = getattr(scenes.current, "driver", None) if scenes is not None else None
+        if stall is None or drv is None or hasattr(drv, "step") or drv is self._stall_done:
+            return False
+        hand = drv.read()
+        if hand.t < stall.t_s:
+            return False
+        if drv is not self._stalling:
+            self._stalling = drv
+            note = getattr(drv, "record_injection", None)
+            if note is not None:
+                note(stall)
+        if hand.ok:
+            return True
+        self._stall_done = drv
+        return False
 
     def _draw_strips(self, surface: pygame.Surface) -> None:
         from game.render import common

@@ -6,9 +6,12 @@ Every scene here except the PIN scene is `therapist_only`: the `SceneManager` se
 transition into one to the PIN scene while the menu is locked, so the patient's side can
 never reach settings or other patients. The first start asks to create the credential
 (`therapy.auth`: at least 6 characters, stored only as an scrypt record in the records
-database); afterwards the PIN is checked through the app's `PinGate` (5 failures lock it,
-30 s doubling to 15 min). The typed PIN lives only in the entry widget and is cleared
-right after it was checked; it is never logged, stored or shown.
+database) and shows the one-time recovery code once; afterwards the PIN is checked
+through the app's `PinGate` (5 failures lock it, 30 s doubling to 15 min; the count and
+the lock are kept in the records database, so a restart keeps them), and "Forgot PIN?"
+takes the recovery code through the same lockout to set a new PIN. The typed PIN (and
+recovery code) lives only in the entry widget and is cleared right after it was checked;
+it is never logged or stored.
 
 Values are typed into pygame_gui entries and drop-downs, read when the therapist saves,
 and validated by `therapy.settings` / `therapy.records`; an invalid value is refused
@@ -18,6 +21,7 @@ their own state, so a resize (which rebuilds the widgets) loses nothing.
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
@@ -42,8 +46,19 @@ from game.scenes import (
 )
 from game.tasks import TITLES
 from game.tasks.base import FRAME_S
-from therapy.auth import PinGate, PinPolicyError, check_pin_policy, hash_pin, needs_setup
-from therapy.records import AFFECTED_SIDES
+from therapy.auth import (
+    MAX_FAILURES,
+    InvalidCredentialRecord,
+    PinPolicyError,
+    RecoveryCodeFormatError,
+    check_pin_policy,
+    hash_pin,
+    hash_recovery_code,
+    needs_setup,
+    new_recovery_code,
+    normalise_recovery_code,
+)
+from therapy.records import AFFECTED_SIDES, RecordsError
 from therapy.settings import (
     CHOICES,
     LABELS,
@@ -228,128 +243,336 @@ class FormScene(Scene):
 
 
 # -- the PIN gate ---------------------------------------------------------------------------
+def lock_words(seconds: float) -> str:
+    """A lock's remaining time as shown: whole seconds rounded up (never "0 s" while
+    locked), minutes and seconds from one minute on."""
+    s = max(1, math.ceil(seconds - 1e-9))
+    if s < 60:
+        return f"{s} s"
+    m, s = divmod(s, 60)
+    return f"{m} min {s} s" if s else f"{m} min"
+
+
 class PinScene(FormScene):
     """Create the therapist credential (first start) or enter it: to open the menu (or
     the scene the payload's ``after`` names), or, with ``{"after": "quit"}``, to quit the
-    program (a correct PIN ends the app's loop; the menu stays locked)."""
+    program (a correct PIN ends the app's loop; the menu stays locked).
+
+    Its modes (`mode`; the scene stays "pin" throughout):
+
+    - "setup" (first start): the new PIN twice and the one-time recovery code
+      (`therapy.auth.new_recovery_code`), shown on this screen only; "Written down —
+      create PIN" stores the PIN's and the code's scrypt records together;
+    - "enter": the PIN through the app's gate (its count and lock live in the records,
+      so a restart keeps them), and "Forgot PIN?";
+    - "recover": the recovery code, through the same gate (a wrong code is a failure);
+    - "newpin": after an accepted code, a new PIN twice and a NEW recovery code; storing
+      them replaces both records at once, so the used code never works again;
+    - "newcode": after a right PIN on a database set up before recovery codes existed
+      (schema version 4 or older), a first recovery code, shown once; "Not now" goes
+      on without one and the next login shows a new one.
+
+    Where a code is shown, Enter in an entry does not confirm: only the button does.
+    """
 
     name = "pin"
     therapist_only = False
+    #: the modes that show a recovery code (and need the "written down" button)
+    CODE_MODES = ("setup", "newpin", "newcode")
+
+    def __init__(self, app: Any) -> None:
+        super().__init__(app)
+        self.mode = "enter"
+        #: the recovery code on screen (code modes only; never stored in clear)
+        self.code: str | None = None
+        #: the recovery record the accepted code matched ("newpin" only)
+        self.used_recovery: str | None = None
+
+    @property
+    def setup(self) -> bool:
+        return self.mode == "setup"
 
     def enter(self, payload: dict[str, Any]) -> None:
-        self.setup = needs_setup(self.app.records.get_credential())
         self.after = payload.get("after", "therapist")
         self.after_payload = dict(payload.get("after_payload", {}))
+        self.used_recovery = None
+        try:
+            first_start = needs_setup(self.app.records.get_credential())
+        except InvalidCredentialRecord as e:  # shown by the app; never a new set-up
+            raise RecordsError(f"the stored therapist credential is damaged ({e}); the "
+                               f"menu cannot be opened") from None
+        if first_start:
+            self.mode, self.code = "setup", new_recovery_code()
+        else:
+            self.mode, self.code = "enter", None
+            self.app.pin_gate().refresh()  # a lock kept in the records shows at once
         super().enter(payload)
+
+    def exit(self) -> dict[str, Any]:
+        self._clear()
+        self.mode, self.code, self.used_recovery = "enter", None, None
+        return super().exit()
 
     @property
     def quitting(self) -> bool:
         return self.after == "quit"
 
     def title(self) -> str:
-        if self.quitting:
-            return "Quit — therapist PIN"
-        return "Create the therapist PIN" if self.setup else "Therapist menu"
+        if self.mode in ("setup", "enter"):
+            if self.quitting:
+                return "Quit — therapist PIN"
+            return "Create the therapist PIN" if self.setup else "Therapist menu"
+        return {"recover": "Forgot PIN: recovery code", "newpin": "Set a new PIN",
+                "newcode": "Your recovery code"}[self.mode]
+
+    def intro(self) -> str:
+        return {
+            "setup": "First start: choose a PIN or password of at least 6 characters. "
+                     "Write down the recovery code: it is shown only now, and sets a new "
+                     "PIN once if this one is forgotten.",
+            "recover": "Type the recovery code written down when the PIN was set. A "
+                       "wrong code counts like a wrong PIN towards the lock.",
+            "newpin": "Code accepted. Choose a new PIN, and write down this NEW recovery "
+                      "code: the old one stops working when the new PIN is set.",
+            "newcode": "This installation has no recovery code yet. Write this one down: "
+                       "it is shown only now, and sets a new PIN once if the PIN is "
+                       "forgotten.",
+        }.get(self.mode, "")
+
+    def fields(self) -> list[tuple[str, str]]:
+        return {"setup": [("pin", "New PIN"), ("repeat", "Repeat it")],
+                "enter": [("pin", "PIN or password")],
+                "recover": [("code", "Recovery code (16 letters and digits)")],
+                "newpin": [("pin", "New PIN"), ("repeat", "Repeat it")],
+                "newcode": []}[self.mode]
+
+    def labels(self) -> tuple[str, str]:
+        """The texts of the ok and back buttons."""
+        quit_ = self.quitting
+        return {"setup": ("Written down — create & quit" if quit_ else
+                          "Written down — create PIN", "Back"),
+                "enter": ("Quit" if quit_ else "Unlock", "Back"),
+                "recover": ("Use the code", "Back"),
+                "newpin": ("Written down — set PIN", "Cancel"),
+                "newcode": ("Written down — go on", "Not now")}[self.mode]
 
     def layout(self, size: tuple[int, int]) -> None:
         super().layout(size)
         w, h = size
         m = layout.scaled(size, 40, 20, 60)
         area = pygame.Rect(m, RECORDS_TOP + 8, w - 2 * m, h - RECORDS_TOP - 8 - m)
-        cw = min(480, area.w)
+        cw = min(520, area.w)
         x = (w - cw) // 2
         self.title_size = layout.scaled(size, 56, 38, 64)
+        self.code_size = layout.scaled(size, 52, 40, 64)
         eh = layout.clamp(h * 0.075, 40, 54)
         bh = layout.clamp(h * 0.085, 44, 60)
+        fields = self.fields()
         lh, slot_h = self.line_h(self.ls) + 6, 2 * self.line_h(22) + 6
-        fields = [("pin", "New PIN" if self.setup else "PIN or password")]
-        if self.setup:
-            fields.append(("repeat", "Repeat it"))
-        intro_h = 2 * self.line_h(self.ls - 2) + 10 if self.setup else 0
+        code_h = self.line_h(self.code_size) + 24 if self.mode in self.CODE_MODES else 0
         title_h = self.line_h(self.title_size) + 16
-        total = title_h + intro_h + len(fields) * (lh + eh + slot_h) + 10 + bh
+        forgot_h = bh + 12 if self.mode == "enter" else 0
+        rest = title_h + code_h + len(fields) * (lh + eh + slot_h) + 10 + bh + forgot_h
+        # the intro at its own size where there is room (else `text_in` shrinks it)
+        f = self.font(self.ls - 2)
+        n = len(layout.wrap(self.intro(), cw, lambda t: f.size(t)[0])) if self.intro() else 0
+        intro_lh = self.line_h(self.ls - 2)
+        while n > 2 and rest + n * intro_lh + 10 + 2 * self.line_h(24) > area.h:
+            n -= 1
+        intro_h = n * intro_lh + 10 if n else 0
+        total = rest + intro_h
         y = area.y + max(0, (area.h - total) // 3)
         self.areas["title"] = pygame.Rect(area.x, y, area.w, title_h - 16)
         y += title_h
-        if self.setup:
+        if intro_h:
             self.areas["intro"] = pygame.Rect(x, y, cw, intro_h - 10)
             y += intro_h
+        if code_h:
+            self.areas["code"] = pygame.Rect(x, y, cw, code_h - 12)
+            y += code_h
         self.field_labels = []
         for key, text in fields:
             self.field_labels.append((text, pygame.Rect(x, y, cw, lh - 6)))
             self.entry(key, pygame.Rect(x, y + lh, cw, eh), hidden=True)
             self.slots[key] = pygame.Rect(x, y + lh + eh + 6, cw, slot_h - 6)
             y += lh + eh + slot_h
-        ok = ("Create PIN and quit" if self.setup else "Quit") if self.quitting else (
-            "Create PIN" if self.setup else "Unlock")
-        r_ok, r_back = layout.row(pygame.Rect(x, y + 10, cw, bh), 2, gap=20)
+        ok, back = self.labels()
+        back_w = layout.clamp(cw * 0.3, 120, 170)
+        r_ok = pygame.Rect(x, y + 10, cw - back_w - 20, bh)
+        r_back = pygame.Rect(r_ok.right + 20, y + 10, back_w, bh)
         self.button("ok", ok, r_ok)
-        self.button("back", "Back", r_back)
-        self.status_rect = pygame.Rect(x, r_ok.bottom + 12, cw,
+        self.button("back", back, r_back)
+        below = r_ok.bottom
+        if self.mode == "enter":
+            r_forgot = pygame.Rect(x, r_ok.bottom + 12, cw, bh)
+            self.button("forgot", "Forgot PIN? Use the recovery code", r_forgot)
+            below = r_forgot.bottom
+        self.status_rect = pygame.Rect(x, below + 12, cw,
                                        max(0, min(2 * self.line_h(24), area.bottom
-                                                  - r_ok.bottom - 12)))
-        self.entries["pin"].focus()
+                                                  - below - 12)))
+        if fields:
+            self.entries[fields[0][0]].focus()
 
     def _clear(self) -> None:
         for e in self.entries.values():
             e.set_text("")
 
-    def submit(self) -> Transition | None:
-        pin = self.entries["pin"].get_text()
-        if self.setup:
-            repeat = self.entries["repeat"].get_text()
-            self._clear()
-            try:
-                check_pin_policy(pin)
-            except PinPolicyError as e:
-                self.refuse("pin", f"Refused: {e}.")
-                return None
-            if pin != repeat:
-                self.refuse("repeat", "The two entries differ; type the same PIN twice.")
-                return None
-            self.app.records.set_credential(hash_pin(pin))
-            self.app.gate = PinGate(self.app.records.get_credential(), self.app.pin_clock)
-            self.setup = False
-        else:
-            self._clear()
-            gate = self.app.pin_gate()
-            if gate.locked_for_s() > 0:
-                self.refuse("pin", f"Locked: try again in {gate.locked_for_s():.0f} s.")
-                return None
-            if not gate.attempt(pin):
-                wait = gate.locked_for_s()
-                self.refuse("pin", f"Wrong PIN. Locked for {wait:.0f} s." if wait > 0 else
-                            f"Wrong PIN ({gate.failures} of 5 before the menu locks).")
-                return None
+    def _switch(self, mode: str, code: str | None = None) -> None:
+        """Another mode of the scene (its widgets rebuilt; anything typed cleared)."""
+        self._clear()
+        self.mode, self.code = mode, code
+        self.error, self.error_field, self.message = "", None, ""
+        self.layout(self.app.size)
+
+    def _proceed(self, message: str = "") -> Transition | None:
+        """The credential was accepted (or just created): quit, or open what was asked."""
+        self.code, self.used_recovery = None, None
         if self.quitting:  # the program ends; the menu stays locked
             self.app.running = False
             return None
         self.app.unlocked = True
-        return Transition(self.after, self.after_payload)
+        payload = dict(self.after_payload)
+        if message:
+            payload["message"] = message
+        return Transition(self.after, payload)
+
+    def _new_pin(self) -> str | None:
+        """The new PIN typed twice (the entries cleared), or None after refusing it."""
+        pin, repeat = self.entries["pin"].get_text(), self.entries["repeat"].get_text()
+        self._clear()
+        try:
+            check_pin_policy(pin)
+        except PinPolicyError as e:
+            self.refuse("pin", f"Refused: {e}.")
+            return None
+        if pin != repeat:
+            self.refuse("repeat", "The two entries differ; type the same PIN twice.")
+            return None
+        return pin
+
+    def _wrong(self, what: str, gate: Any) -> None:
+        key = "code" if self.mode == "recover" else "pin"
+        wait = gate.locked_for_s()
+        self.refuse(key, f"Wrong {what}. Locked for {lock_words(wait)}." if wait > 0 else
+                    f"Wrong {what} ({gate.failures} of {MAX_FAILURES} before the menu "
+                    f"locks).")
+
+    def submit(self) -> Transition | None:
+        records = self.app.records
+        if self.mode == "setup":
+            pin = self._new_pin()
+            if pin is None:
+                return None
+            records.set_credential(hash_pin(pin), hash_recovery_code(self.code))
+            self.app.gate = None  # the next gate is made for the new record
+            return self._proceed()
+        if self.mode == "newpin":
+            pin = self._new_pin()
+            if pin is None:
+                return None
+            try:
+                records.replace_credential_after_recovery(
+                    hash_pin(pin), hash_recovery_code(self.code), self.used_recovery)
+            except ValueError as e:  # the code was used meanwhile (another window)
+                self._switch("enter")
+                self.refuse(None, f"Not changed: {e}.")
+                return None
+            self.app.gate = None
+            return self._proceed("New PIN set; the old recovery code no longer works.")
+        if self.mode == "newcode":
+            records.set_recovery(hash_recovery_code(self.code))
+            return self._proceed()
+        gate = self.app.pin_gate()
+        if self.mode == "recover":
+            typed = self.entries["code"].get_text()
+            self._clear()
+            try:
+                normalise_recovery_code(typed)
+            except RecoveryCodeFormatError as e:  # cannot be a code: not a guess
+                self.refuse("code", f"Refused: {e}.")
+                return None
+            recovery = records.get_recovery()
+            if recovery is None:
+                self.refuse("code", "No recovery code was set up on this installation: "
+                            "see the README, \"Forgotten PIN\".")
+                return None
+            if gate.locked_for_s() > 0:
+                self.refuse("code", f"Locked: try again in {lock_words(gate.locked_for_s())}.")
+                return None
+            try:
+                accepted = gate.attempt_recovery(typed, recovery)  # counted, and saved
+            except InvalidCredentialRecord:
+                self.refuse("code", "The stored recovery code is damaged and cannot be "
+                            "checked: see the README, \"Forgotten PIN\".")
+                return None
+            if not accepted:
+                self._wrong("recovery code", gate)
+                return None
+            self._switch("newpin", new_recovery_code())
+            self.used_recovery = recovery
+            return None
+        pin = self.entries["pin"].get_text()
+        self._clear()
+        if gate.locked_for_s() > 0:
+            self.refuse("pin", f"Locked: try again in {lock_words(gate.locked_for_s())}.")
+            return None
+        if not gate.attempt(pin):  # the count is in the records before this is shown
+            self._wrong("PIN", gate)
+            return None
+        if not self.quitting and records.get_recovery() is None:
+            self._switch("newcode", new_recovery_code())
+            return None
+        return self._proceed()
 
     def handle(self, event: pygame.event.Event) -> Transition | None:
         key = self.pressed(event)
         if key == "back" or (event.type == pygame.KEYDOWN and event.key == pygame.K_ESCAPE):
+            if self.mode in ("recover", "newpin"):
+                self._switch("enter")
+                return None
+            if self.mode == "newcode":  # the PIN was right: on, without a code for now
+                return self._proceed()
             self._clear()
             return Transition("title")
-        if key == "ok" or (event.type == pygame_gui.UI_TEXT_ENTRY_FINISHED
-                           and event.ui_element in self.entries.values()):
+        if key == "forgot":
+            self._switch("recover")
+            return None
+        if key == "ok":
             return self.submit()
+        if event.type == pygame_gui.UI_TEXT_ENTRY_FINISHED \
+                and event.ui_element in self.entries.values():
+            if self.mode not in self.CODE_MODES:
+                return self.submit()
+            # where a code is shown only the "written down" button confirms
+            if event.ui_element is self.entries.get("pin") and "repeat" in self.entries:
+                self.entries["repeat"].focus()
+            else:
+                self.succeed(f"Press \"{self.labels()[0]}\" once the recovery code is "
+                             f"written down.")
         return None
 
     def draw(self, surface: pygame.Surface) -> None:
         super().draw(surface)
         self.text_in(surface, self.title(), self.areas["title"], self.title_size, common.INK,
                      min_size=28, align="center")
-        if self.setup:
-            self.text_in(surface, "First start: choose a PIN or password of at least 6 "
-                         "characters", self.areas["intro"], self.ls - 2, min_size=18)
+        if "intro" in self.areas:
+            self.text_in(surface, self.intro(), self.areas["intro"], self.ls - 2,
+                         min_size=16)
+        if "code" in self.areas and self.code is not None:
+            r = self.areas["code"]
+            pygame.draw.rect(surface, common.PANEL, r, border_radius=8)
+            pygame.draw.rect(surface, common.ACCENT, r, 3, border_radius=8)
+            self.text_in(surface, self.code, r.inflate(-16, -(r.h - self.line_h(
+                self.code_size))), self.code_size, common.INK, min_size=24, align="center")
         for text, r in self.field_labels:
             self.text_in(surface, text, r, self.ls)
         gate = self.app.gate
-        if not self.setup and gate is not None and gate.locked_for_s() > 0:
-            # the countdown, drawn only, at the PIN entry
-            self.mark_field(surface, "pin", f"Locked: try again in {gate.locked_for_s():.0f} s.")
+        if self.mode in ("enter", "recover") and gate is not None \
+                and gate.locked_for_s() > 0:
+            # the countdown, drawn only, at the entry
+            key = "code" if self.mode == "recover" else "pin"
+            self.mark_field(surface, key,
+                            f"Locked: try again in {lock_words(gate.locked_for_s())}.")
             return
         self.draw_status(surface)
 

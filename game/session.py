@@ -13,6 +13,17 @@ runs through a stop and a session with a latched stop still ends at its duration
 driver (the window), where the device runs by itself and `frame` only reads.
 
 `run_headless_session` is the headless contract behind `main.py --headless --game …`.
+
+Fault injection (`inject`, `device.faults`): the headless session's lockstep driver is
+wrapped in a `device.faults.LockstepInjector`, which fires each fault at its servo tick
+(game-stall: from T the session's field and keepalives no longer reach the device). The
+session ends at the first device stop after an injection — a real fault would end it —
+with the stop in the result (`stop`: time, level, reason, ms after the injection) and
+`injected` (each fault and the servo time it fired); with `db_path` the trials that
+ended before it are recorded (each as it ended) and the events up to it, among them an
+"injected" event at the injection time, and the session ends as "interrupted". A fault
+after the session's duration is refused. `TaskSession` records an "injected" event for
+every injection its driver reports (`driver.injected`, the real-time driver's too).
 """
 
 from __future__ import annotations
@@ -27,6 +38,14 @@ from typing import Any, Protocol
 import numpy as np
 
 from device.backend import HumanInput
+from device.faults import (
+    Fault,
+    LockstepInjector,
+    as_faults,
+    check_supported,
+    injected_report,
+    stop_report,
+)
 from device.servo import frame_ticks
 from device.state import HandState
 from game.tasks import TASKS, make_task
@@ -80,6 +99,7 @@ class TaskSession:
         self._t_prev: float | None = None
         self._frame = 0
         self._seen_stops: set[tuple[float, int]] = set()
+        self._n_injected = 0
         self.hand = self.driver.read()
 
     @property
@@ -120,6 +140,7 @@ class TaskSession:
         step = getattr(drv, "step", None)
         self.hand = step(frame_ticks(self._frame)) if step is not None else drv.read()
         self._frame += 1
+        self._collect_injections()
         self._collect_stops(self.hand)
         if self.pause_on_stop and not device_free(self.hand):
             return task.update_paused(self.hand)
@@ -147,6 +168,17 @@ class TaskSession:
             # a braked robot is not the patient's error: nothing is learned from it
             self.aan.update(dt, hand.position, x_ref)
         return base + self.aan.field(hand.position, x_ref, hand.t, v_ref)
+
+    def _collect_injections(self) -> None:
+        """An "injected" event for each fault the driver has fired since the last frame."""
+        injected = getattr(self.driver, "injected", None)
+        if not injected or len(injected) == self._n_injected:
+            return
+        for fault, t in list(injected)[self._n_injected:]:
+            self.device_events.append({"t": round(t, 4), "type": "injected",
+                                       "kind": fault.kind, "arg": fault.arg,
+                                       "detail": f"fault injected: {fault.token()}"})
+        self._n_injected = len(injected)
 
     def _collect_stops(self, hand: HandState) -> None:
         for ev in hand.events:
@@ -202,6 +234,7 @@ def run_headless_session(game: str, robot: str = "rehab3d", patient: str = "mode
                          arm_support: float = 1.0, resist_kind: str = "viscous",
                          db_path: str | Path | None = None, record_as: str | None = None,
                          *, workspace: Workspace | None = None, device: str = "sim",
+                         inject: str | tuple[Fault, ...] | None = None,
                          ) -> dict[str, Any]:
     """Play `game` with a virtual patient on the simulated `robot` in lockstep and return
     (and optionally write) the result (keys: see the README's headless contract). With
@@ -220,7 +253,11 @@ def run_headless_session(game: str, robot: str = "rehab3d", patient: str = "mode
 
     `device` is "sim" (the Pinocchio simulator directly) or "can-emu" (the CAN master
     against the emulated drives on python-can virtual buses, same plant):
-    `device.servo.lockstep_backend`."""
+    `device.servo.lockstep_backend`.
+
+    `inject`: faults to fire (an `--inject` string or `device.faults.Fault`s; see the
+    module docstring), refused (`ValueError`) before anything is recorded or moves when
+    this run cannot make them or they fall after `duration_s`."""
     from device.robots import load_robot
     from device.servo import LockstepDriver, lockstep_backend
     from therapy.virtual_patient import preset
@@ -236,7 +273,18 @@ def run_headless_session(game: str, robot: str = "rehab3d", patient: str = "mode
     if workspace is not None and not isinstance(workspace, Workspace):
         raise ValueError(f"workspace must be a therapy.workspace.Workspace, got "
                          f"{type(workspace).__name__}")
+    faults = as_faults(inject)
     rob = load_robot(robot)
+    if faults:
+        try:
+            check_supported(faults, device=device, realtime=False, nv=rob.nv,
+                            robot=robot)
+        except ValueError as exc:
+            raise ValueError(f"--inject {exc}") from None
+        late = [f.token() for f in faults if f.t_s >= duration_s]
+        if late:
+            raise ValueError(f"--inject {','.join(late)}: at or after the session's end "
+                             f"(--duration {duration_s:g} s); inject before it")
     backend = lockstep_backend(rob, device, seed)  # refuses an unknown device
     nominal = default_workspace(rob)
     ws, layout, calibration_id = nominal, "default", None
@@ -270,9 +318,13 @@ def run_headless_session(game: str, robot: str = "rehab3d", patient: str = "mode
     task = fit_task_to_robot(make_task(game, ws, level=level, duration_s=duration_s,
                                        rng=rng), rob.joint_names)
     vp = VirtualPatient(params, nominal, rng, grip_full_scale_n=backend.grip_full_scale_n)
-    with LockstepDriver(backend) as drv:
+    lockstep: Any = LockstepDriver(backend)
+    injector = LockstepInjector(lockstep, faults, device) if faults else None
+    stop, stopped = None, False
+    with injector or lockstep as drv:
         # the clock runs through a stop (no pause): a latched stop still ends the session
-        # at its duration, and results do not depend on how long a stop lasted
+        # at its duration, and results do not depend on how long a stop lasted — except
+        # an injected fault's stop, which ends the session
         session = TaskSession(task, drv, rob.max_stiffness_n_per_m, assist, vp,
                               arm_support=arm_support, resist_kind=resist_kind,
                               pause_on_stop=False)
@@ -283,6 +335,10 @@ def run_headless_session(game: str, robot: str = "rehab3d", patient: str = "mode
                 while stored < len(task.trials):  # a trial per transaction, as it ends
                     records.record_trial(sid, task.trials[stored], task.trial_paths[stored])
                     stored += 1
+            if injector is not None and injector.injected and not session.hand.ok:
+                stop = stop_report(session.hand.events, injector.injected)
+                stopped = True
+                break
         sim_time = drv.t
     wall = time.perf_counter() - t_wall
     result: dict[str, Any] = {
@@ -298,11 +354,17 @@ def run_headless_session(game: str, robot: str = "rehab3d", patient: str = "mode
         "device_status": session.hand.status,
         **layout_info,
     }
+    if injector is not None:
+        result["inject"] = ",".join(f.token() for f in faults)
+        result["injected"] = injected_report(faults, injector.injected)
+        result["stop"] = stop
+        result["ended"] = "device_stop" if stopped else "duration"
     if session.aan is not None:
         result["aan_gain_n"] = round(session.aan.gain(), 4)
     if records is not None:
         records.record_events(sid, result["events"])
-        records.end_session(sid)
+        records.end_session(sid, reason="interrupted" if result.get("ended") ==
+                            "device_stop" else "completed")
         records.close()
         result["db_session_id"] = sid
     if out_path is not None:

@@ -32,8 +32,44 @@ Lockout (:class:`PinGate`), with ``k`` consecutive failed attempts:
   refused attempts neither count as failures nor reset anything;
 - a successful attempt (only possible while not locked) resets the counter to zero.
 
-The gate uses an injectable monotonic clock (``time.monotonic`` by default); its state is
-in memory only. First start: :func:`needs_setup` is ``True`` only when there is no record
+Persistence (issue 13, "The PIN lockout survives a restart"): given a ``store`` (the
+:class:`LockoutStore` protocol: ``load_lockout()`` / ``save_lockout(state)``, implemented
+by ``therapy.records.Records``; this module never touches SQLite), the gate keeps its
+:class:`LockoutState` there - the failure count and the wall-clock time the lock ends -
+and saves it BEFORE :meth:`PinGate.attempt` returns, so killing the process right after a
+wrong attempt keeps the count. A save that fails raises (the caller shows the error);
+the in-memory count is raised first, so the gate is never less strict than the store.
+Two clocks, both injectable:
+
+- ``clock`` (monotonic, ``time.monotonic``) times a lock inside one process, so setting
+  the system clock while the program runs changes nothing;
+- ``wall_clock`` (UTC epoch seconds, ``time.time``) is what is stored, because a restart
+  loses the monotonic clock. When the stored state is loaded (at construction, and again
+  before every attempt if another gate on the same store changed it), the remaining time
+  is ``locked_until - wall_clock()``. A remaining time longer than the lock's own
+  scheduled length (at most 15 min) can only come from a wall clock set back (or a
+  stored time that is not finite): it is clamped to the full scheduled length from now
+  and that clamped end is saved - never cleared, never longer than one full lock. A wall
+  clock set FORWARD across a restart shortens the current lock (there is no trusted
+  clock to tell); the failure count is kept, so the next wrong attempt locks again for
+  the doubled time.
+
+Without a store the state is in memory only (as before issue 13).
+
+Recovery codes (a clinic's way back in when the PIN is forgotten): :func:`new_recovery_code`
+draws 16 symbols with :mod:`secrets` from Crockford's base-32 alphabet
+(``0-9 A-Z`` without ``I L O U``: no 0/O or 1/I/L confusion, 5 bits each, 80 bits in all),
+shown as four groups of four (``7K2M-Q9XD-...``). It is stored only as an scrypt record
+of the same format as the PIN (:func:`hash_recovery_code`), is typed back in any case,
+with or without the dashes and spaces (O is read as 0, I and L as 1), and is checked
+through the same gate (:meth:`PinGate.attempt_recovery`): a wrong code is a failure like
+a wrong PIN, and no code is checked while the gate is locked. A string that cannot be a
+recovery code (wrong length, a symbol outside the alphabet) raises
+:class:`RecoveryCodeFormatError` from :func:`normalise_recovery_code` and is refused by
+the menu before the gate - it is not a guess, so it costs no attempt. The code is never
+stored, logged or included in an exception message.
+
+First start: :func:`needs_setup` is ``True`` only when there is no record
 yet - a present but corrupted record raises instead, so corrupting the stored credential
 can never re-open the "create a credential" path.
 """
@@ -44,21 +80,30 @@ import base64
 import binascii
 import hashlib
 import hmac
+import math
 import re
 import secrets
 import time
 import unicodedata
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Protocol
 
 __all__ = [
     "InvalidCredentialRecord",
     "BASE_DELAY_S",
+    "LockoutState",
+    "LockoutStore",
     "MAX_DELAY_S",
     "MAX_FAILURES",
     "MIN_PIN_LENGTH",
     "PinGate",
     "PinPolicyError",
+    "RECOVERY_ALPHABET",
+    "RECOVERY_CODE_BITS",
+    "RECOVERY_GROUPS",
+    "RECOVERY_GROUP_LEN",
+    "RecoveryCodeFormatError",
     "SCRYPT_DKLEN",
     "SCRYPT_N",
     "SCRYPT_P",
@@ -67,10 +112,14 @@ __all__ = [
     "ScryptRecord",
     "check_pin_policy",
     "hash_pin",
+    "hash_recovery_code",
     "lock_delay_s",
     "needs_setup",
+    "new_recovery_code",
+    "normalise_recovery_code",
     "parse_record",
     "verify_pin",
+    "verify_recovery_code",
 ]
 
 SCRYPT_N = 2**14
@@ -94,6 +143,16 @@ MAX_FAILURES = 5
 BASE_DELAY_S = 30.0
 MAX_DELAY_S = 15 * 60.0
 
+#: Crockford's base 32: digits and capitals without I, L, O and U (5 bits a symbol)
+RECOVERY_ALPHABET = "0123456789ABCDEFGHJKMNPQRSTVWXYZ"
+RECOVERY_GROUPS = 4
+RECOVERY_GROUP_LEN = 4
+_RECOVERY_LEN = RECOVERY_GROUPS * RECOVERY_GROUP_LEN
+#: log2(32**16) = 80 bits of entropy per recovery code
+RECOVERY_CODE_BITS = _RECOVERY_LEN * (len(RECOVERY_ALPHABET).bit_length() - 1)
+#: what a person may type for a look-alike symbol (Crockford's decoding rules)
+_RECOVERY_ALIASES = str.maketrans({"O": "0", "I": "1", "L": "1"})
+
 
 class PinPolicyError(ValueError):
     """A new PIN/password does not meet the credential policy."""
@@ -101,6 +160,45 @@ class PinPolicyError(ValueError):
 
 class InvalidCredentialRecord(ValueError):
     """A stored credential record is malformed, tampered with or uses refused parameters."""
+
+
+class RecoveryCodeFormatError(ValueError):
+    """A typed string cannot be a recovery code (length or symbols); names no secret."""
+
+
+@dataclass(frozen=True, slots=True)
+class LockoutState:
+    """What the lockout keeps across a restart.
+
+    ``failures``: consecutive failed attempts since the last success (>= 0);
+    ``locked_until_s``: when the current lock ends, in UTC epoch seconds of the wall
+    clock (``time.time``), or None when no lock was started.
+    """
+
+    failures: int = 0
+    locked_until_s: float | None = None
+
+    def __post_init__(self) -> None:
+        if isinstance(self.failures, bool) or not isinstance(self.failures, int) \
+                or self.failures < 0:
+            raise ValueError(f"lockout failures must be an integer >= 0, got "
+                             f"{self.failures!r}")
+        if self.locked_until_s is not None and (
+                isinstance(self.locked_until_s, bool)
+                or not isinstance(self.locked_until_s, int | float)):
+            raise ValueError(f"lockout locked_until_s must be a number of UTC epoch seconds "
+                             f"or None, got {self.locked_until_s!r}")
+
+
+class LockoutStore(Protocol):
+    """Where a :class:`PinGate` keeps its :class:`LockoutState` (``therapy.records``).
+
+    ``save_lockout`` must have made the state durable (committed) when it returns.
+    """
+
+    def load_lockout(self) -> LockoutState: ...
+
+    def save_lockout(self, state: LockoutState) -> None: ...
 
 
 @dataclass(frozen=True, slots=True)
@@ -191,12 +289,16 @@ def parse_record(record: str) -> ScryptRecord:
     return ScryptRecord(n=n, r=r, p=p, salt=salt, digest=digest)
 
 
+def _hash_secret(secret: bytes) -> str:
+    salt = secrets.token_bytes(SALT_BYTES)
+    digest = _scrypt(secret, salt, SCRYPT_N, SCRYPT_R, SCRYPT_P)
+    return ScryptRecord(SCRYPT_N, SCRYPT_R, SCRYPT_P, salt, digest).encode()
+
+
 def hash_pin(pin: str) -> str:
     """Hash a new PIN/password into a record string (policy-checked, fresh random salt)."""
     check_pin_policy(pin)
-    salt = secrets.token_bytes(SALT_BYTES)
-    digest = _scrypt(_normalise(pin), salt, SCRYPT_N, SCRYPT_R, SCRYPT_P)
-    return ScryptRecord(SCRYPT_N, SCRYPT_R, SCRYPT_P, salt, digest).encode()
+    return _hash_secret(_normalise(pin))
 
 
 def verify_pin(pin: str, record: str) -> bool:
@@ -208,6 +310,52 @@ def verify_pin(pin: str, record: str) -> bool:
     """
     parsed = parse_record(record)
     candidate = _scrypt(_normalise(pin), parsed.salt, parsed.n, parsed.r, parsed.p)
+    return hmac.compare_digest(candidate, parsed.digest)
+
+
+def new_recovery_code() -> str:
+    """A fresh one-time recovery code, ``XXXX-XXXX-XXXX-XXXX`` (80 bits from ``secrets``)."""
+    symbols = "".join(secrets.choice(RECOVERY_ALPHABET) for _ in range(_RECOVERY_LEN))
+    return "-".join(symbols[i:i + RECOVERY_GROUP_LEN]
+                    for i in range(0, _RECOVERY_LEN, RECOVERY_GROUP_LEN))
+
+
+def normalise_recovery_code(code: str) -> str:
+    """The canonical 16 symbols of a typed recovery code: any case, dashes and white space
+    ignored, O read as 0 and I, L as 1. Raises :class:`RecoveryCodeFormatError` for a
+    string that cannot be a code (the message never repeats what was typed)."""
+    if not isinstance(code, str):
+        raise TypeError("the recovery code must be a str")
+    canonical = "".join(c for c in code.upper() if c != "-" and not c.isspace())
+    canonical = canonical.translate(_RECOVERY_ALIASES)
+    if len(canonical) != _RECOVERY_LEN:
+        raise RecoveryCodeFormatError(
+            f"a recovery code has {_RECOVERY_LEN} letters and digits ({RECOVERY_GROUPS} "
+            f"groups of {RECOVERY_GROUP_LEN}), {len(canonical)} were typed")
+    if any(c not in RECOVERY_ALPHABET for c in canonical):
+        raise RecoveryCodeFormatError(
+            "a recovery code has only the letters A-Z without U and the digits 0-9")
+    return canonical
+
+
+def hash_recovery_code(code: str) -> str:
+    """The scrypt record of a recovery code (its canonical form; fresh random salt)."""
+    return _hash_secret(normalise_recovery_code(code).encode("ascii"))
+
+
+def verify_recovery_code(code: str, record: str) -> bool:
+    """Whether ``code`` is the recovery code of ``record`` (constant-time compare).
+
+    A string that cannot be a recovery code is simply ``False``; a malformed or tampered
+    record raises :class:`InvalidCredentialRecord` (never a pass).
+    """
+    parsed = parse_record(record)
+    try:
+        canonical = normalise_recovery_code(code)
+    except RecoveryCodeFormatError:
+        return False
+    candidate = _scrypt(canonical.encode("ascii"), parsed.salt, parsed.n, parsed.r,
+                        parsed.p)
     return hmac.compare_digest(candidate, parsed.digest)
 
 
@@ -238,10 +386,12 @@ def lock_delay_s(
 
 
 class PinGate:
-    """Lockout wrapper around :func:`verify_pin`; see the module docstring for the schedule.
+    """Lockout wrapper around :func:`verify_pin` and :func:`verify_recovery_code`; see the
+    module docstring for the schedule, the persistence and the clocks.
 
-    ``clock`` returns monotonic seconds. ``verify`` is injectable for tests. Not
-    thread-safe (the menu calls it from the UI thread only).
+    ``clock`` returns monotonic seconds, ``wall_clock`` UTC epoch seconds (used only with a
+    ``store``). ``verify`` / ``verify_recovery`` are injectable for tests. Not thread-safe
+    (the menu calls it from the UI thread only).
     """
 
     def __init__(
@@ -250,19 +400,62 @@ class PinGate:
         clock: Callable[[], float] = time.monotonic,
         *,
         verify: Callable[[str, str], bool] = verify_pin,
+        store: LockoutStore | None = None,
+        wall_clock: Callable[[], float] = time.time,
+        verify_recovery: Callable[[str, str], bool] = verify_recovery_code,
     ) -> None:
         parse_record(record)  # fail early on a bad record
         self._record = record
         self._clock = clock
+        self._wall = wall_clock
         self._verify = verify
+        self._verify_recovery = verify_recovery
+        self._store = store
         self._failures = 0
         self._locked_until: float | None = None
         self._lock_len = 0.0
+        #: the state the store held when last loaded or saved by this gate
+        self._known: LockoutState | None = None
+        self.refresh()
 
     @property
     def failures(self) -> int:
         """Consecutive failed attempts since the last success."""
         return self._failures
+
+    def refresh(self) -> None:
+        """Take over the store's state if it changed since this gate last saw it (another
+        gate or process on the same records); nothing without a store."""
+        if self._store is None:
+            return
+        state = self._store.load_lockout()
+        if state != self._known:
+            self._adopt(state)
+
+    def _adopt(self, state: LockoutState) -> None:
+        """Set the in-memory lock from a stored state (wall clock -> monotonic clock)."""
+        self._failures = state.failures
+        self._known = state
+        self._locked_until, self._lock_len = None, 0.0
+        lock_len = lock_delay_s(state.failures)
+        if lock_len <= 0.0 or state.locked_until_s is None:
+            return
+        wall_now = self._wall()
+        remaining = float(state.locked_until_s) - wall_now
+        if not math.isfinite(remaining) or remaining > lock_len:
+            # the wall clock was set back (or the stored end is not finite): one full
+            # scheduled lock from now, saved so that a later restart keeps it
+            remaining = lock_len
+            clamped = LockoutState(state.failures, wall_now + lock_len)
+            self._save(clamped)
+        if remaining > 0.0:
+            self._lock_len = lock_len
+            self._locked_until = self._clock() + remaining
+
+    def _save(self, state: LockoutState) -> None:
+        if self._store is not None:
+            self._store.save_lockout(state)
+            self._known = state
 
     def locked_for_s(self) -> float:
         """Seconds left in the current lock (0.0 when not locked).
@@ -278,19 +471,37 @@ class PinGate:
         return min(remaining, self._lock_len)
 
     def attempt(self, pin: str) -> bool:
-        """Try ``pin``. ``False`` while locked (the PIN is not checked), else the result."""
+        """Try ``pin``. ``False`` while locked (the PIN is not checked), else the result;
+        the new state is in the store before this returns."""
+        return self._attempt(lambda: self._verify(pin, self._record))
+
+    def attempt_recovery(self, code: str, recovery_record: str | None) -> bool:
+        """Try a recovery code against ``recovery_record`` through the same lockout: a
+        wrong code (or no record to check it against) is a failure like a wrong PIN, and
+        nothing is checked while locked. ``True`` resets the count like a right PIN."""
+        if recovery_record is not None:
+            parse_record(recovery_record)  # a bad stored record raises, never counts
+        return self._attempt(lambda: recovery_record is not None
+                             and self._verify_recovery(code, recovery_record))
+
+    def _attempt(self, check: Callable[[], bool]) -> bool:
+        self.refresh()
         if self.locked_for_s() > 0.0:
             return False
-        if self._verify(pin, self._record):
+        if check():
+            self._save(LockoutState(0, None))  # durable before the answer
             self._failures = 0
             self._locked_until = None
             self._lock_len = 0.0
             return True
-        self._failures += 1
+        self._failures += 1  # in memory first: never less strict than the store
         delay = lock_delay_s(self._failures)
+        until_s = None
         if delay > 0.0:
             self._lock_len = delay
             self._locked_until = self._clock() + delay
+            until_s = self._wall() + delay
+        self._save(LockoutState(self._failures, until_s))  # durable before the answer
         return False
 
     def __repr__(self) -> str:

@@ -22,12 +22,18 @@ Frame: the robot base frame, x lateral (right), y forward, z up; SI units throug
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
 from therapy.intent import Goal
 from therapy.workspace import MIN_EDGE_M, Workspace
+
+#: Farthest a hand sample or a calibrated box corner may lie from the robot base [m]:
+#: every robot here reaches well under 1 m, so a reading beyond this is a corrupt one,
+#: not a reach (and near 1e154 m its square no longer fits a float).
+MAX_POSITION_M = 10.0
 
 #: The protocol's directions, in the order they are prompted.
 CALIBRATION_DIRECTIONS: tuple[str, ...] = ("right", "left", "up", "down", "forward", "back")
@@ -192,7 +198,7 @@ class Calibrator:
                  origin: np.ndarray | None = None) -> None:
         self.protocol = protocol or CalibrationProtocol()
         self._steps = self.protocol.steps
-        self._origin = None if origin is None else np.asarray(origin, dtype=float).copy()
+        self._origin = None if origin is None else _position("calibration origin", origin)
         self._index = 0
         self._extremes: dict[str, np.ndarray | None] = {d: None for d in self.protocol.directions}
         self._points: list[np.ndarray] = []
@@ -238,23 +244,31 @@ class Calibrator:
     # ---------------------------------------------------------------- feeding
     def update(self, t: float, position: np.ndarray, q: np.ndarray | None = None) -> bool:
         """Feed one sample (time [s], hand position [m], optional joint angles [rad]).
-        Returns True when this sample ended a step. Samples after the end are ignored."""
+        Returns True when this sample ended a step. Samples after the end are ignored.
+        A sample that is not a finite time, a finite 3-vector within `MAX_POSITION_M` of
+        the base and (if given) finite joint angles, as many as in the first sample that
+        had them, is refused with ValueError and leaves the calibration as it was."""
         if self.done:
             return False
-        t = float(t)
-        p = np.asarray(position, dtype=float).reshape(3)
-        if not np.all(np.isfinite(p)) or not np.isfinite(t):
-            raise ValueError(f"calibration sample must be finite, got t={t}, p={p}")
+        try:
+            t = float(t)
+        except (TypeError, ValueError):
+            raise ValueError(f"calibration sample time must be a number of seconds, got "
+                             f"{t!r}") from None
+        if not math.isfinite(t):
+            raise ValueError(f"calibration sample time must be finite, got t={t}")
+        p = _position("calibration sample position", position)
         if self._t_last is not None and t < self._t_last:
             raise ValueError(f"calibration time went backwards: {t} < {self._t_last}")
+        joints = None if q is None else self._joint_angles(q)
         if self._origin is None:
             self._origin = p.copy()
         if self._step_t0 is None:
             self._step_t0 = t
         self._t_last = t
         self._points.append(p.copy())
-        if q is not None:
-            self._joints.append(np.asarray(q, dtype=float).reshape(-1).copy())
+        if joints is not None:
+            self._joints.append(joints)
 
         proto = self.protocol
         if self._hold_anchor is None or np.linalg.norm(p - self._hold_anchor) > proto.radius_m:
@@ -276,6 +290,21 @@ class Calibrator:
         if t - self._step_t0 >= proto.step_timeout_s:
             return self.advance(t)
         return False
+
+    def _joint_angles(self, q: object) -> np.ndarray:
+        """`q` as finite joint angles [rad], as many as the calibration's first ones."""
+        try:
+            a = np.asarray(q, dtype=float).reshape(-1).copy()
+        except (TypeError, ValueError):
+            raise ValueError(f"calibration joint angles must be numbers [rad], got "
+                             f"{q!r}") from None
+        n = len(self._joints[0]) if self._joints else None
+        if a.size == 0 or (n is not None and a.size != n):
+            raise ValueError(f"calibration joint angles must be {n or 'one or more'} "
+                             f"numbers [rad], got {a.size}")
+        if not np.all(np.isfinite(a)):
+            raise ValueError(f"calibration joint angles must be finite, got {a.tolist()}")
+        return a
 
     def advance(self, t: float | None = None) -> bool:
         """End the current step (e.g. the therapist's button) and start the next."""
@@ -320,6 +349,21 @@ class Calibrator:
                                  origin=self._origin.copy(), joint_rom=rom)
 
 
+def _position(what: str, value: object) -> np.ndarray:
+    """`value` as a finite 3-vector [m] within `MAX_POSITION_M` of the base (a copy);
+    ValueError naming `what` otherwise."""
+    try:
+        p = np.asarray(value, dtype=float).reshape(-1).copy()
+    except (TypeError, ValueError):
+        raise ValueError(f"{what} must be 3 numbers [m], got {value!r}") from None
+    if p.shape != (3,):
+        raise ValueError(f"{what} must be 3 numbers [m], got {p.size}")
+    if not (np.all(np.isfinite(p)) and np.all(np.abs(p) <= MAX_POSITION_M)):
+        raise ValueError(f"{what} must be finite and within {MAX_POSITION_M:g} m of the "
+                         f"robot base, got {p.tolist()}")
+    return p
+
+
 def layout_box(lower: np.ndarray, upper: np.ndarray, inset: float = 0.1,
                bounds: Workspace | None = None) -> Workspace:
     """The box tasks lay out in, from a calibrated box (lower, upper) [m]: clipped to
@@ -329,10 +373,8 @@ def layout_box(lower: np.ndarray, upper: np.ndarray, inset: float = 0.1,
     that grew to the minimum edge, or one that misses `bounds`, is moved into it."""
     if not 0.0 <= inset < 1.0:
         raise ValueError(f"inset must be in [0, 1), got {inset}")
-    lo = np.asarray(lower, dtype=float).reshape(3).copy()
-    hi = np.asarray(upper, dtype=float).reshape(3).copy()
-    if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))):
-        raise ValueError(f"calibrated box corners must be finite, got {lo}, {hi}")
+    lo = _position("calibrated box's lower corner", lower)
+    hi = _position("calibrated box's upper corner", upper)
     if bounds is not None:
         lo, hi = np.maximum(lo, bounds.lower), np.minimum(hi, bounds.upper)
     mid, half = 0.5 * (lo + hi), 0.5 * np.abs(hi - lo) * (1.0 - inset)
@@ -476,4 +518,7 @@ def latest_layout_workspace(records, patient_id: str, robot: str, inset: float =
     from therapy.workspace import default_workspace
 
     box = np.asarray(row["box"], dtype=float)
+    if box.shape != (2, 3):
+        raise ValueError(f"calibration {row.get('id')} of {patient_id!r}: its box must be "
+                         f"(lower, upper) corners of 3 numbers [m], got shape {box.shape}")
     return layout_box(box[0], box[1], inset, default_workspace(load_robot(robot)))

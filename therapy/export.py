@@ -45,7 +45,9 @@ never clobbers an existing file. The file is created readable by its owner only 
 
 Bad arguments raise ``ValueError`` naming the problem and what is valid: a missing
 database (none is created), an output name not ending in ``.csv``, a missing output
-directory, an unknown patient id, an unusable database file.
+directory, an unknown patient id, an unusable database file (not a database, another
+program's, damaged, truncated, newer). A read-only database is exported: it is opened
+read-only (``Records(readonly_ok=True)``), as nothing here writes to it.
 """
 
 from __future__ import annotations
@@ -54,6 +56,7 @@ import csv
 import os
 import re
 import secrets
+import sqlite3
 import tempfile
 from datetime import datetime
 from pathlib import Path
@@ -267,10 +270,13 @@ def export_trials(db_path: str | os.PathLike[str], out_path: str | os.PathLike[s
     (module docstring). Nothing is written when a ``ValueError`` is raised."""
     db, out = Path(db_path), Path(out_path)
     _check_paths(db, out)
-    try:
-        with Records(db) as records:
+    try:  # read-only is enough: the export never writes to the database
+        with Records(db, readonly_ok=True) as records:
             header, rows = _collect(records, patient_id, bool(deidentify))
-    except RecordsError as e:  # corrupt, foreign or newer database
+    except RecordsError as e:  # corrupt, foreign, newer database (its message names it)
         raise ValueError(f"cannot read records database: {e}") from e
+    except sqlite3.DatabaseError as e:  # damage met while reading (past the open's check)
+        raise ValueError(f"cannot read records database: {db} is damaged (SQLite: {e}); "
+                         f"it was left untouched") from e
     _write_atomically(out, header, rows)
     return len(rows)

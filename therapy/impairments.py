@@ -3,12 +3,13 @@
 Owns the impairment laws (spasticity, scripted spasms, tremor, reduced range of motion,
 fatigue, slacking), their combination per impairment level (`ImpairmentParams`,
 `PRESET_IMPAIRMENTS`, `build_impairments`) and the patient `SPEC` of the passive-mode
-contract (`parse_patient_spec` → `PatientSpec`). Each impairment is an
-`therapy.virtual_patient.Impairment`: a callable `(t [s], HandState, HumanInput) ->
-HumanInput` that `VirtualPatient.act` applies in order; each returns a new `HumanInput`
-(`dataclasses.replace`) and never modifies its inputs. Randomness (tremor phase and
-direction) comes only from the session's seeded `numpy.random.Generator`, drawn when
-the list is built, so a seeded session is reproducible.
+contract (`parse_patient_spec` → `PatientSpec`, or `SpecError` naming the bad part).
+Each impairment is an `therapy.virtual_patient.Impairment`: a callable `(t [s],
+HandState, HumanInput) -> HumanInput` that `VirtualPatient.act` applies in order; each
+returns a new `HumanInput` (`dataclasses.replace`) and never modifies its inputs.
+Randomness (tremor phase and direction) comes only from the session's seeded
+`numpy.random.Generator`, drawn when the list is built, so a seeded session is
+reproducible.
 
 Two kinds of impairment:
 
@@ -32,19 +33,20 @@ Laws (SI units; t is the device time [s], v the handle velocity [m/s]):
   increase in tonic stretch reflexes"): F = −b_s·(|v| − v_th)·v/|v| for |v| > v_th,
   else 0, its magnitude capped at `max_force_n`. Isotropic at the hand: the direction
   dependence of the stretched muscles is not modelled.
-- Spasm (`Spasm`, the SPEC's `spasm:at=T,for=D,force=F`): a force of F newtons resisting
-  the motion from T for D seconds, F·s(t) with a raised-cosine onset and offset of
-  `SPASM_RAMP_S` (50 ms; D/2 when D < 100 ms) inside [T, T + D]: s = ½ − ½·cos(π·min(1,
-  (t − T)/r, (T + D − t)/r)), so the force is continuous with a continuous slope. The
-  force opposes the hand's velocity at the spasm's onset (low-pass filtered with
-  `MOTION_TAU_S` = 0.2 s so that a tremor does not tilt it; moving: |v| > `MOVING_MPS`)
-  and keeps that direction until the spasm ends: a spasm is the contraction of the
-  muscles the motion stretched, whose pull does not turn with the hand, and a force
-  that followed the velocity frame by frame would be a delayed Coulomb friction that
-  chatters (in the simulator it drove ±20 N lateral oscillations). A spasm that starts
-  with the hand at rest resists the direction it last moved in, or, if it never moved,
-  the intended motion (target − position); with neither there is nothing to resist and
-  the force stays zero until there is. Overlapping spasms are refused: with
+- Spasm (`Spasm`, the SPEC's `spasm:at=T,for=D,force=F`): a force of F newtons (at most
+  `MAX_SPASM_FORCE_N`, 5 kN) resisting the motion from T for D seconds (D at least 1 ms,
+  ending within a day), F·s(t) with a raised-cosine onset and offset of `SPASM_RAMP_S`
+  (50 ms; D/2 when D < 100 ms) inside [T, T + D]:
+  s = ½ − ½·cos(π·min(1, (t − T)/r, (T + D − t)/r)), so the force is continuous with a
+  continuous slope. The force opposes the hand's velocity at the spasm's onset (low-pass
+  filtered with `MOTION_TAU_S` = 0.2 s so that a tremor does not tilt it; moving: |v| >
+  `MOVING_MPS`) and keeps that direction until the spasm ends: a spasm is the
+  contraction of the muscles the motion stretched, whose pull does not turn with the
+  hand, and a force that followed the velocity frame by frame would be a delayed Coulomb
+  friction that chatters (in the simulator it drove ±20 N lateral oscillations). A spasm
+  that starts with the hand at rest resists the direction it last moved in, or, if it
+  never moved, the intended motion (target − position); with neither there is nothing to
+  resist and the force stays zero until there is. Overlapping spasms are refused: with
   them "a force of F newtons" would have no single meaning; touching ones are allowed.
 - Tremor: F = A·sin(2π·f·t + φ)·u, one random phase φ ∈ [0, 2π) and one random unit
   direction u per session. Tremor after stroke is uncommon (Holmes tremor, for one, is
@@ -104,9 +106,24 @@ MOVING_MPS = 0.02
 MOTION_TAU_S = 0.2
 #: Smallest intended displacement that gives a spasm a direction at rest [m].
 INTENT_MIN_M = 1e-4
+#: Largest force a scripted spasm may have [N]: far above what an arm can push at the
+#: hand (a few hundred newtons) and 40 x the device's 120 N protective stop, so every
+#: meaningful spasm and every test of that stop fits; a larger one is a typo (and near
+#: 1e154 N the hand force's square no longer fits a float).
+MAX_SPASM_FORCE_N = 5000.0
+#: Shortest scripted spasm [s]: one servo period; a shorter one would act on no tick.
+MIN_SPASM_S = 1e-3
+#: Latest end of a scripted spasm [s of exercise time]: a day, longer than any session
+#: (beyond 2^53 s a float time cannot even tell one second from the next).
+MAX_SPASM_END_S = 86400.0
 #: The SPEC's spasm part, for error messages.
 SPASM_SYNTAX = "spasm:at=T,for=D,force=F"
 _SPASM_KEYS = ("at", "for", "force")
+
+
+class SpecError(ValueError):
+    """A malformed patient SPEC: the message names the part (counted from 1, the preset
+    being part 1), quotes the offending fragment and says what would be valid."""
 
 
 # --------------------------------------------------------------------------- helpers
@@ -209,13 +226,18 @@ class Spasm:
     def __post_init__(self) -> None:
         if not (math.isfinite(self.at_s) and self.at_s >= 0):
             raise ValueError(f"Spasm.at_s must be a finite time >= 0 s, got {self.at_s!r}")
-        if not (math.isfinite(self.duration_s) and self.duration_s > 0):
-            raise ValueError(f"Spasm.duration_s must be finite and > 0 s, got "
-                             f"{self.duration_s!r}")
-        if not (math.isfinite(self.force_n) and self.force_n > 0):
-            raise ValueError(f"Spasm.force_n must be finite and > 0 N, got {self.force_n!r}")
+        if not (math.isfinite(self.duration_s) and self.duration_s >= MIN_SPASM_S):
+            raise ValueError(f"Spasm.duration_s must be finite and > 0 s (at least "
+                             f"{MIN_SPASM_S:g} s, one servo period), got {self.duration_s!r}")
+        if not (math.isfinite(self.force_n) and 0 < self.force_n <= MAX_SPASM_FORCE_N):
+            raise ValueError(f"Spasm.force_n must be > 0 N and at most {MAX_SPASM_FORCE_N:g} N, "
+                             f"got {self.force_n!r}")
         if not (math.isfinite(self.ramp_s) and self.ramp_s >= 0):
             raise ValueError(f"Spasm.ramp_s must be >= 0 s, got {self.ramp_s!r}")
+        if not self.at_s + self.duration_s <= MAX_SPASM_END_S:
+            raise ValueError(f"Spasm must end within {MAX_SPASM_END_S:g} s (a day) of exercise "
+                             f"time, got at_s + duration_s = {self.at_s!r} + "
+                             f"{self.duration_s!r}")
 
     @property
     def end_s(self) -> float:
@@ -608,8 +630,8 @@ class PatientSpec:
         return ";".join([self.name, *(s.spec() for s in self.spasms)])
 
 
-def _spec_error(index: int, part: str, detail: str) -> ValueError:
-    return ValueError(f"patient SPEC part {index} {part!r}: {detail}")
+def _spec_error(index: int, part: str, detail: str) -> SpecError:
+    return SpecError(f"patient SPEC part {index} {part!r}: {detail}")
 
 
 def _parse_spasm(index: int, part: str, body: str) -> Spasm:
@@ -629,31 +651,42 @@ def _parse_spasm(index: int, part: str, body: str) -> Spasm:
         if key in values:
             raise _spec_error(index, part, f"key {key!r} given twice ({values[key][0]!r} and "
                               f"{item!r}); each of at, for, force exactly once")
-        unit, bound = ("newtons", "> 0") if key == "force" else (
-            "seconds", ">= 0" if key == "at" else "> 0")
+        lo, hi, unit, bound = {
+            "at": (0.0, MAX_SPASM_END_S, "seconds", f">= 0 and at most {MAX_SPASM_END_S:g}"),
+            "for": (MIN_SPASM_S, MAX_SPASM_END_S, "seconds",
+                    f"> 0 (at least {MIN_SPASM_S:g}, one servo period) and at most "
+                    f"{MAX_SPASM_END_S:g}"),
+            "force": (math.ulp(0.0), MAX_SPASM_FORCE_N, "newtons",
+                      f"> 0 and at most {MAX_SPASM_FORCE_N:g}")}[key]
         why = f"{item!r}: {key} must be a finite number of {unit} {bound}"
         try:
             x = float(text)
         except ValueError:
             raise _spec_error(index, part, why) from None
-        if not math.isfinite(x) or (x < 0 if key == "at" else x <= 0):
+        if not lo <= x <= hi:  # NaN too
             raise _spec_error(index, part, why)
         values[key] = (item, x)
     missing = [k for k in _SPASM_KEYS if k not in values]
     if missing:
         raise _spec_error(index, part, f"missing {', '.join(missing)}; expected {SPASM_SYNTAX}")
-    return Spasm(values["at"][1], values["for"][1], values["force"][1])
+    (at_item, at), (for_item, duration) = values["at"], values["for"]
+    if not at + duration <= MAX_SPASM_END_S:
+        raise _spec_error(index, part, f"{at_item!r} + {for_item!r} ends after "
+                          f"{MAX_SPASM_END_S:g} s; a spasm must end within a day of exercise "
+                          "time (at + for)")
+    return Spasm(at, duration, values["force"][1])
 
 
 def parse_patient_spec(spec: str) -> PatientSpec:
     """Parse a patient SPEC: `PRESET` optionally followed by `;spasm:at=T,for=D,force=F`
     parts (T ≥ 0 s, D > 0 s, F > 0 N, each key once, any order; spasms may repeat but
-    not overlap). Whitespace around parts, keys and values is ignored. A malformed SPEC
-    raises ValueError naming the part (counted from 1, the preset being part 1), quoting
-    the offending fragment and saying what would be valid."""
+    not overlap; D at least `MIN_SPASM_S`, F at most `MAX_SPASM_FORCE_N`, T + D at most
+    `MAX_SPASM_END_S`). Whitespace around parts, keys and values is ignored. A malformed
+    SPEC raises `SpecError` (a ValueError) naming the part (counted from 1, the preset
+    being part 1), quoting the offending fragment and saying what would be valid."""
     if not isinstance(spec, str) or not spec.strip():
-        raise ValueError(f"patient SPEC is empty; expected PRESET[;{SPASM_SYNTAX}]..., PRESET "
-                         f"one of {', '.join(PRESETS)}")
+        raise SpecError(f"patient SPEC is empty; expected PRESET[;{SPASM_SYNTAX}]..., PRESET "
+                        f"one of {', '.join(PRESETS)}")
     parts = spec.split(";")
     name = parts[0].strip()
     if name not in PRESETS:

@@ -526,29 +526,70 @@ def passive_backend(robot: Any, seed: int, device: str = "sim") -> Any:
 def run_headless_passive(params: PassiveParams, robot: str = "rehab3d",
                          patient: str = "healthy", seed: int = 0,
                          json_path: Any = None, device: str = "sim",
+                         inject: Any = None,
                          ) -> tuple[dict[str, Any], PassiveResult]:
     """The headless passive contract: parse the patient SPEC, check the request, run it on
     the simulated robot (or `device="can-emu"`: over the emulated CAN bus) in lockstep,
-    and return (and optionally write) the JSON dict."""
+    and return (and optionally write) the JSON dict.
+
+    `inject`: faults (an `--inject` string or `device.faults.Fault`s) fired at their
+    servo tick by a `device.faults.LockstepInjector` (game-stall: the run's field
+    refreshes stop reaching the device); the run ends in the device stop as any device
+    stop ends it. The JSON then has `inject`, `injected` (each fault and the servo time
+    it fired) and `stop` (the stop it ended in, ms after the injection) in servo time
+    [s], as `--inject` counts it, and an "injected" event in exercise time, as the
+    run's other events. A fault after the run's nominal end (approach + path) is refused
+    before any motion."""
     import json as _json
 
+    from device.faults import (
+        LockstepInjector,
+        as_faults,
+        check_supported,
+        injected_report,
+        stop_report,
+    )
     from device.robots import load_robot
     from device.servo import LockstepDriver
     from therapy.impairments import parse_patient_spec
 
     spec = parse_patient_spec(patient)
     rob = load_robot(robot)
+    faults = as_faults(inject)
+    try:
+        check_supported(faults, device=device, realtime=False, nv=rob.nv,
+                        robot=robot)
+    except ValueError as exc:
+        raise ValueError(f"--inject {exc}") from None
     make_plan(params, rob, SafetyConfig())  # refuse before anything is built or moves
     backend = passive_backend(rob, seed, device)
     vp = passive_patient(spec, rob, seed, backend.grip_full_scale_n)
-    with LockstepDriver(backend) as drv:
-        result = run_passive(params, drv, vp)
+    lockstep = LockstepDriver(backend)
+    injector = LockstepInjector(lockstep, faults, device) if faults else None
+    with injector or lockstep as drv:
+        run = PassiveRun(params, drv, vp)
+        end_s = run.t_start + run.plan.duration_s
+        late = [f.token() for f in faults if f.t_s >= end_s]
+        if late:
+            raise ValueError(f"--inject {','.join(late)}: at or after the passive run's "
+                             f"nominal end ({end_s:g} s of device time: the approach to "
+                             f"the start and the path); inject before it")
+        result = run.run()
+    if injector is not None:
+        result.events[:0] = [{"t": round(t - run.t_start, 4), "type": "injected",
+                              "detail": f"fault injected: {fault.token()}"}
+                             for fault, t in injector.injected]
+        result.events.sort(key=lambda e: e["t"])  # stable: an injection before its stop
     out = {"mode": "passive", "robot": robot, "device": device, "patient": str(spec),
            "seed": seed,
            "path": params.path, "plane": params.plane, "size_m": params.size_m,
            "period_s": params.period_s, "force_limit_n": params.force_limit_n,
            "wait_s": params.wait_s, "slow_factor": params.slow_factor,
            **result.to_dict()}
+    if injector is not None:
+        out["inject"] = ",".join(f.token() for f in faults)
+        out["injected"] = injected_report(faults, injector.injected)
+        out["stop"] = stop_report(run.hand.events, injector.injected)
     if json_path is not None:
         from pathlib import Path
 

@@ -8,8 +8,12 @@ Durability contract (issue 5, "Records"):
   at any moment loses at most the trial in progress and nothing that was committed;
 * the schema carries a version (``PRAGMA user_version``, plus a ``schema_version`` log
   table) and is brought up to date by the ordered ``MIGRATIONS``, one transaction each;
-  a database from a newer version, a foreign SQLite database or a file that is not a
-  database is refused with a clear message and left untouched;
+  a database from a newer version, a foreign SQLite database, a file that is not a
+  database, a damaged or truncated one (``PRAGMA quick_check``, and the indexes of every
+  table but ``samples`` against their rows) and, unless the reader asks for it
+  (``readonly_ok``), a read-only one are refused with a one-line message naming the file
+  and the problem, probed on a read-only connection that writes nothing, so the file
+  and its directory are left byte for byte as they were;
 * the database file is only ever opened by SQLite, never by a plain ``open()``: on POSIX,
   closing ANY descriptor of a file drops ALL of the process's fcntl locks on it (SQLite,
   "How To Corrupt An SQLite Database File", section 2.2), after which another process
@@ -162,6 +166,18 @@ MIGRATIONS: list[str] = [
         CHECK (end_reason IS NULL
                OR end_reason IN ('completed', 'ended_by_therapist', 'interrupted'));
     """,
+    # 5: the PIN lockout that survives a restart (failures, the lock's end in UTC epoch
+    # seconds of the wall clock), and the scrypt record of the one-time recovery code
+    # (NULL: none yet, as in every database set up before this version)
+    """
+    CREATE TABLE pin_lockout (
+        id INTEGER PRIMARY KEY CHECK (id = 1),
+        failures INTEGER NOT NULL CHECK (typeof(failures) = 'integer' AND failures >= 0),
+        locked_until REAL CHECK (locked_until IS NULL OR typeof(locked_until) = 'real'),
+        updated_at TEXT NOT NULL
+    );
+    ALTER TABLE credential ADD COLUMN recovery TEXT;
+    """,
 ]
 SCHEMA_VERSION = len(MIGRATIONS)
 
@@ -174,6 +190,17 @@ _TRIAL_REQUIRED = ("index", "success", "t_start_s", "duration_s", "outcome")
 #: metric fields that may be "not applicable" (None / NaN -> NULL)
 _TRIAL_OPTIONAL_FLOATS = ("movement_time_s", "path_length_ratio", "peak_speed_mps",
                           "sparc", "ldlj")
+
+
+#: the tables whose indexes are not compared with their rows on open: ``samples`` is
+#: ~95 % of a clinic's file and its index check alone costs more than all of
+#: ``PRAGMA quick_check`` (README, "Refusing bad files"); its pages are still checked
+UNCHECKED_INDEX_TABLES = ("samples",)
+#: the first 8 bytes of an SQLite rollback journal's header (its initial database size
+#: in pages follows at offset 16, big-endian)
+_JOURNAL_MAGIC = bytes.fromhex("d9d505f920a163d7")
+#: files found intact in this process: (st_dev, st_ino, st_size, st_mtime_ns, st_ctime_ns)
+_INTACT: set[tuple[int, int, int, int, int]] = set()
 
 
 class RecordsError(Exception):
@@ -357,10 +384,45 @@ def _sample_array(samples: Any, duration_s: float) -> np.ndarray:
 class Records:
     """The records database. Use as a context manager, or call ``close()``."""
 
-    def __init__(self, path: str | os.PathLike[str]) -> None:
+    def __init__(self, path: str | os.PathLike[str], *, readonly_ok: bool = False) -> None:
+        """Open the records at ``path`` (a missing file is created, with its directory).
+
+        Before anything is written the file is probed on a read-only connection: its
+        header and schema (``_check_schema``) and its integrity (``_check_integrity``);
+        a file that fails is refused with a ``RecordsError`` whose one-line message starts
+        with the path and names the problem, and not a byte of it (nor a -wal/-shm file
+        beside it) is changed. A file that cannot be written (its mode, its directory's,
+        a read-only file system) is refused too — a read-only database cannot record —
+        unless ``readonly_ok`` (the readers: report, export), which opens it read-only
+        instead: ``read_only`` is then True, nothing is migrated (an older schema is
+        refused) and any write raises ``sqlite3.OperationalError``."""
         self.path = Path(path)
-        self._check_file()
-        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self.read_only = False
+        st = self._check_file()
+        why = self._unwritable(st)
+        if why is not None:
+            if not readonly_ok or st is None:
+                raise RecordsError(f"{self.path} is read-only ({why}): a read-only records "
+                                   f"database cannot record; make it writable or choose "
+                                   f"another file")
+            self.read_only = True
+        if st is not None:
+            self.conn = self._probe()
+            try:
+                self._check_schema()
+                self._check_integrity(st)
+            except BaseException:
+                self.conn.close()
+                raise
+            if self.read_only:
+                return
+            self.conn.close()
+        else:
+            try:
+                self.path.parent.mkdir(parents=True, exist_ok=True)
+            except OSError as e:
+                raise RecordsError(f"{self.path}: cannot create its directory "
+                                   f"({e.strerror or e})") from e
         try:
             self.conn = sqlite3.connect(self.path, isolation_level=None)
         except sqlite3.Error as e:
@@ -382,13 +444,14 @@ class Records:
         return RecordsError(f"{self.path} is not an SQLite database (corrupted or foreign "
                             f"file); refusing to open it, it was left untouched")
 
-    def _check_file(self) -> None:
+    def _check_file(self) -> os.stat_result | None:
         """What ``stat`` can tell without opening the file (module docstring: a plain
-        ``open()``/``close()`` of a live database drops this process's locks on it)."""
+        ``open()``/``close()`` of a live database drops this process's locks on it); its
+        ``stat`` (None: there is no file yet)."""
         try:
             st = self.path.stat()
         except FileNotFoundError:
-            return
+            return None
         except OSError as e:
             raise RecordsError(f"cannot open records database {self.path}: {e}") from e
         if not stat.S_ISREG(st.st_mode):
@@ -398,6 +461,64 @@ class Records:
         # 0 bytes (new) or at least one 512-byte page
         if st.st_size == 1:
             raise self._not_sqlite()
+        self._check_journal()
+        return st
+
+    def _check_journal(self) -> None:
+        """Ours are WAL databases from their first transaction on, so the only rollback
+        journal of ours is that of a database whose creation was interrupted (its
+        header's initial size is 0 pages: SQLite rolls it back to an empty file). Any
+        other hot journal beside the file is another program's, which SQLite would play
+        back into the file (a write) on the first read: refused. (The -journal file is
+        read with ``open()``: SQLite takes no locks on it.)"""
+        journal = Path(f"{self.path}-journal")
+        if not os.path.lexists(journal):
+            return
+        try:
+            with open(journal, "rb") as f:
+                head = f.read(20)
+        except OSError as e:
+            raise RecordsError(f"{self.path}: cannot read the rollback journal beside it "
+                               f"({e.strerror or e}); refusing to open it") from e
+        if len(head) < 20 or head[:8] != _JOURNAL_MAGIC:
+            return  # not a hot journal: SQLite ignores it as well
+        if int.from_bytes(head[16:20], "big") == 0:
+            return  # the interrupted creation of a new database
+        raise RecordsError(f"{self.path} has a rollback journal ({journal.name}) beside it, "
+                           f"so another program was writing it; refusing to open it, both "
+                           f"were left untouched")
+
+    def _unwritable(self, st: os.stat_result | None) -> str | None:
+        """Why the records here cannot be written (None: they can). The write bits are
+        checked as well as ``os.access``, so a file made read-only (mode 0444) is
+        read-only for the superuser too. SQLite writes the -wal and -shm files beside
+        the database, so its directory must be writable as well."""
+        if st is not None and (not st.st_mode & 0o222 or not os.access(self.path, os.W_OK)):
+            return f"file mode {stat.S_IMODE(st.st_mode):04o}"
+        parent = self.path.parent
+        try:
+            pst = parent.stat()
+        except FileNotFoundError:
+            return None  # created with the file (a failure to create it is reported then)
+        except OSError as e:
+            return f"its directory {parent} cannot be read: {e.strerror or e}"
+        if not pst.st_mode & 0o222 or not os.access(parent, os.W_OK | os.X_OK):
+            return (f"its directory {parent} has mode {stat.S_IMODE(pst.st_mode):04o}, and "
+                    f"SQLite writes its journal there")
+        return None
+
+    def _probe(self) -> sqlite3.Connection:
+        """A read-only connection to the existing file, which writes nothing, ever: with
+        ``immutable=1`` (no lock, no -shm) when no -wal file is beside it (so no
+        connection, in any process, has it open in WAL mode), else ``mode=ro`` through
+        the -wal and -shm that are there (a read-only connection never checkpoints)."""
+        uri = self.path.absolute().as_uri() + "?mode=ro"
+        if not os.path.lexists(f"{self.path}-wal"):
+            uri += "&immutable=1"
+        try:
+            return sqlite3.connect(uri, uri=True, isolation_level=None)
+        except sqlite3.Error as e:
+            raise RecordsError(f"cannot open records database {self.path}: {e}") from e
 
     def _check_schema(self) -> None:
         """Read the header through SQLite, before anything is written: a file that is not
@@ -409,14 +530,55 @@ class Records:
         except sqlite3.DatabaseError as e:
             if getattr(e, "sqlite_errorcode", None) == sqlite3.SQLITE_NOTADB:
                 raise self._not_sqlite() from e
-            raise RecordsError(f"{self.path} is not a usable database ({e}); refusing to open "
-                               f"it, it was left untouched") from e
+            raise RecordsError(f"{self.path} is damaged or truncated (SQLite: {e}); refusing "
+                               f"to open it, it was left untouched") from e
         if (version or n_objects) and app_id != APPLICATION_ID:
             raise RecordsError(f"{self.path} is an SQLite database of another application "
-                               f"(application_id {app_id}); refusing to open it")
+                               f"(application_id {app_id}); refusing to open it, it was left "
+                               f"untouched")
         if version > SCHEMA_VERSION:
             raise RecordsError(f"{self.path} has schema version {version}, newer than this "
-                               f"program's {SCHEMA_VERSION}; refusing to downgrade it")
+                               f"program's {SCHEMA_VERSION}; refusing to downgrade it, it was "
+                               f"left untouched")
+        if self.read_only and version < SCHEMA_VERSION:
+            what = ("holds no records (an empty database)" if not (version or n_objects)
+                    else f"has schema version {version}, older than this program's "
+                         f"{SCHEMA_VERSION}")
+            raise RecordsError(f"{self.path} {what} and is read-only, so it cannot be brought "
+                               f"up to date; make it writable once, it was left untouched")
+
+    def _check_integrity(self, st: os.stat_result) -> None:
+        """Refuse a damaged file: ``PRAGMA quick_check`` (every page, b-tree, cell, free
+        list, record format, NOT NULL and CHECK constraint: O(N)), then
+        ``PRAGMA integrity_check(T)`` (each index against its rows) for every table but
+        ``UNCHECKED_INDEX_TABLES``. Once per process for the same file unchanged
+        (device, inode, size, mtime and ctime: ``_INTACT``)."""
+        key = (st.st_dev, st.st_ino, st.st_size, st.st_mtime_ns, st.st_ctime_ns)
+        if key in _INTACT:
+            return
+        try:
+            problems = [str(r[0]) for r in self.conn.execute("PRAGMA quick_check")]
+            if problems == ["ok"] and sqlite3.sqlite_version_info >= (3, 33, 0):
+                tables = [str(n) for (n,) in self.conn.execute(
+                    "SELECT name FROM sqlite_master WHERE type = 'table' AND name NOT IN "
+                    f"({', '.join('?' * len(UNCHECKED_INDEX_TABLES))})",
+                    UNCHECKED_INDEX_TABLES)]
+                for t in tables:
+                    quoted = t.replace("'", "''")
+                    problems = [str(r[0]) for r in
+                                self.conn.execute(f"PRAGMA integrity_check('{quoted}')")]
+                    if problems != ["ok"]:
+                        break
+        except sqlite3.DatabaseError as e:
+            problems = [str(e)]
+        if problems != ["ok"]:
+            lines = [ln.strip() for p in problems for ln in p.splitlines()
+                     if ln.strip() and not ln.startswith("*** in database")]
+            more = f" and {len(lines) - 1} more problem(s)" if len(lines) > 1 else ""
+            raise RecordsError(f"{self.path} is damaged (SQLite integrity check: "
+                               f"{lines[0] if lines else 'failed'}{more}); refusing to open "
+                               f"it, it was left untouched: restore it from a backup")
+        _INTACT.add(key)
 
     def _migrate(self) -> None:
         for target in range(self.schema_version() + 1, SCHEMA_VERSION + 1):
@@ -539,16 +701,90 @@ class Records:
         row = self.conn.execute("SELECT record FROM credential WHERE id = 1").fetchone()
         return None if row is None else str(row[0])
 
-    def set_credential(self, record: str) -> None:
-        """Store (or replace) the credential record; it must parse as a scrypt record, so
-        a plain PIN can never be written here by mistake."""
+    def set_credential(self, record: str, recovery: str | None = None) -> None:
+        """Store (or replace) the credential record, and with ``recovery`` the recovery
+        code's record in the same transaction (without it, a recovery record already
+        stored is kept). Both must parse as scrypt records, so a plain PIN or code can
+        never be written here by mistake."""
         from therapy.auth import parse_record
 
         parse_record(record)  # raises InvalidCredentialRecord (a ValueError)
+        if recovery is not None:
+            parse_record(recovery)
         with self._tx() as c:
-            c.execute("INSERT INTO credential (id, record, updated_at) VALUES (1, ?, ?) "
-                      "ON CONFLICT (id) DO UPDATE SET record = excluded.record, "
-                      "updated_at = excluded.updated_at", (record, _now()))
+            c.execute("INSERT INTO credential (id, record, recovery, updated_at) "
+                      "VALUES (1, ?, ?, ?) ON CONFLICT (id) DO UPDATE SET "
+                      "record = excluded.record, "
+                      "recovery = coalesce(excluded.recovery, credential.recovery), "
+                      "updated_at = excluded.updated_at", (record, recovery, _now()))
+
+    def get_recovery(self) -> str | None:
+        """The scrypt record of the one-time recovery code (``therapy.auth``), or None
+        when there is none (no credential yet, or one set up before schema version 5)."""
+        row = self.conn.execute("SELECT recovery FROM credential WHERE id = 1").fetchone()
+        return None if row is None or row[0] is None else str(row[0])
+
+    def set_recovery(self, recovery: str) -> None:
+        """Store the recovery code's record beside the existing credential (a database
+        set up before schema version 5 gets its first one); ValueError without one."""
+        from therapy.auth import parse_record
+
+        parse_record(recovery)
+        with self._tx() as c:
+            cur = c.execute("UPDATE credential SET recovery = ?, updated_at = ? WHERE id = 1",
+                            (recovery, _now()))
+            if cur.rowcount != 1:
+                raise ValueError("there is no therapist credential to add a recovery code to")
+
+    def replace_credential_after_recovery(self, record: str, recovery: str,
+                                          used_recovery: str) -> None:
+        """Replace the PIN record and the recovery record after the recovery code of
+        ``used_recovery`` was accepted, in one transaction: refused (ValueError, nothing
+        written) unless ``used_recovery`` is still the stored one, so a code sets a new
+        PIN once and only once, even from two windows at the same time."""
+        from therapy.auth import parse_record
+
+        for r in (record, recovery, used_recovery):
+            parse_record(r)
+        with self._tx() as c:
+            cur = c.execute("UPDATE credential SET record = ?, recovery = ?, updated_at = ? "
+                            "WHERE id = 1 AND recovery = ?",
+                            (record, recovery, _now(), used_recovery))
+            if cur.rowcount != 1:
+                raise ValueError("this recovery code was already used to set a PIN; "
+                                 "nothing was changed")
+
+    def load_lockout(self) -> Any:
+        """The PIN lockout's ``therapy.auth.LockoutState`` (no failures before the first
+        one was saved)."""
+        from therapy.auth import LockoutState
+
+        row = self.conn.execute("SELECT failures, locked_until FROM pin_lockout "
+                                "WHERE id = 1").fetchone()
+        if row is None:
+            return LockoutState()
+        try:
+            return LockoutState(row[0], row[1])
+        except ValueError as e:  # only a hand-edited file gets past the table's checks
+            raise RecordsError(f"{self.path}: the PIN lockout row is damaged ({e})") from e
+
+    def save_lockout(self, state: Any) -> None:
+        """Store the PIN lockout's ``therapy.auth.LockoutState``, committed (durable)
+        when this returns: the gate saves it before the answer is shown."""
+        from therapy.auth import LockoutState
+
+        if not isinstance(state, LockoutState):
+            raise ValueError(f"the PIN lockout must be a therapy.auth.LockoutState, got "
+                             f"{state!r}")
+        until = None if state.locked_until_s is None else float(state.locked_until_s)
+        if until is not None and not math.isfinite(until):
+            raise ValueError(f"the PIN lock's end must be finite, got {until!r}")
+        with self._tx() as c:
+            c.execute("INSERT INTO pin_lockout (id, failures, locked_until, updated_at) "
+                      "VALUES (1, ?, ?, ?) ON CONFLICT (id) DO UPDATE SET "
+                      "failures = excluded.failures, locked_until = excluded.locked_until, "
+                      "updated_at = excluded.updated_at",
+                      (int(state.failures), until, _now()))
 
     # -- session plans -------------------------------------------------------------------
     def set_plan(self, patient_id: str, plan: Iterable[Mapping[str, Any]]) -> None:

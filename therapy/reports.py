@@ -399,7 +399,7 @@ def build_report(db_path: str | Path, patient_id: str, out_path: str | Path) -> 
     without sessions gets a report that says so."""
     out = _check_out_path(out_path)
     _check_db(db_path)
-    with Records(db_path) as records:
+    with Records(db_path, readonly_ok=True) as records:  # a report only reads
         patient, summaries = _load(records, patient_id)
 
         import matplotlib
@@ -800,7 +800,7 @@ def report_image(db_path: str | Path, patient_id: str, size_px: tuple[int, int],
     says so."""
     w, h = _check_size(size_px)
     _check_db(db_path)
-    with Records(db_path) as records:
+    with Records(db_path, readonly_ok=True) as records:  # a report only reads
         patient, summaries = _load(records, patient_id)
         session = _pick_session(summaries, patient_id, session_id)
         fig = summary_figure(records, patient, summaries, session, (w, h))

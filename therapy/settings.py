@@ -89,37 +89,50 @@ class SettingError(ValueError):
     """An invalid setting: the message names it and its valid range or choices."""
 
 
+def _shown(value: Any) -> str:
+    """`value` as an error message quotes it: its repr, shortened to 80 characters (an
+    integer beyond 64 bits by its size: Python refuses to print one of 4300 digits)."""
+    if isinstance(value, int) and value.bit_length() > 64:
+        return f"an integer of {value.bit_length()} bits"
+    text = repr(value)
+    return text if len(text) <= 80 else text[:77] + "..."
+
+
 def parse_value(name: str, value: Any) -> Any:
     """`value` (typed-in text or a number/choice) checked against `name`'s range or
     choices, returned as the stored type (int, float or str); `SettingError` otherwise."""
     if name in CHOICES:
-        text = str(value).strip()
+        text = value.strip() if isinstance(value, str) else None
         if text not in CHOICES[name]:
             raise SettingError(f"{LABELS[name]} must be one of {', '.join(CHOICES[name])}; "
-                               f"got {value!r}")
+                               f"got {_shown(value)}")
         return text
     if name not in NUMBER_RANGES:
-        raise SettingError(f"unknown setting {name!r}; settings: "
+        raise SettingError(f"unknown setting {_shown(name)}; settings: "
                            f"{', '.join([*NUMBER_RANGES, *CHOICES])}")
     rng = NUMBER_RANGES[name]
     what = f"{LABELS[name]} must be {'a whole number' if rng.integer else 'a number'} " \
            f"in {rng.describe()}"
+    bad = SettingError(f"{what}; got {_shown(value)}")
     if isinstance(value, bool):
-        raise SettingError(f"{what}; got {value!r}")
+        raise bad
     if isinstance(value, str):
         try:
             number = float(value.strip().replace(",", "."))
         except ValueError:
-            raise SettingError(f"{what}; got {value!r}") from None
+            raise bad from None
     elif isinstance(value, int | float):
-        number = float(value)
+        try:
+            number = float(value)
+        except OverflowError:  # an int beyond the float range (a hand-edited record)
+            raise bad from None
     else:
-        raise SettingError(f"{what}; got {value!r}")
+        raise bad
     if not math.isfinite(number) or not rng.lo <= number <= rng.hi:
-        raise SettingError(f"{what}; got {value!r}")
+        raise bad
     if rng.integer:
         if number != int(number):
-            raise SettingError(f"{what}; got {value!r}")
+            raise bad
         return int(number)
     return number
 
@@ -146,7 +159,7 @@ class TaskSettings:
 
     def __post_init__(self) -> None:
         if self.task not in TASK_NAMES:
-            raise SettingError(f"unknown task {self.task!r}; tasks: {', '.join(TASK_NAMES)}")
+            raise SettingError(f"unknown task {_shown(self.task)}; tasks: {', '.join(TASK_NAMES)}")
         for f in fields(self):
             if f.name != "task":
                 object.__setattr__(self, f.name, parse_value(f.name, getattr(self, f.name)))
@@ -184,9 +197,13 @@ def settings_from_dict(task: str, stored: Mapping[str, Any] | None) -> TaskSetti
     if stored is None:
         return TaskSettings(task)
     valid = {f.name for f in fields(TaskSettings)}
-    unknown = sorted(set(stored) - valid)
+    if not isinstance(stored, Mapping):  # the record holds other JSON (a damaged file)
+        raise SettingError(f"settings for task {_shown(task)} must be a table of setting: value, "
+                           f"got {type(stored).__name__} {_shown(stored)}; settings: "
+                           f"{', '.join(sorted(valid - {'task'}))}")
+    unknown = sorted(k if isinstance(k, str) else _shown(k) for k in stored if k not in valid)
     if unknown:
-        raise SettingError(f"unknown setting(s) {', '.join(unknown)} for task {task!r}; "
+        raise SettingError(f"unknown setting(s) {', '.join(unknown)} for task {_shown(task)}; "
                            f"settings: {', '.join(sorted(valid - {'task'}))}")
     return TaskSettings(**{**dict(stored), "task": task})
 
@@ -196,7 +213,7 @@ def check_plan(plan: Any) -> list[dict[str, Any]]:
     MAX_PLAN_ITEMS known tasks, each duration in the session-length range, at most
     MAX_PLAN_TOTAL_S together. Returns the normalised list."""
     if isinstance(plan, str | bytes) or not hasattr(plan, "__iter__"):
-        raise SettingError(f"a session plan is a list of tasks with durations; got {plan!r}")
+        raise SettingError(f"a session plan is a list of tasks with durations; got {_shown(plan)}")
     items = list(plan)
     if not 1 <= len(items) <= MAX_PLAN_ITEMS:
         raise SettingError(f"a session plan holds 1–{MAX_PLAN_ITEMS} tasks; got {len(items)}")
@@ -204,9 +221,9 @@ def check_plan(plan: Any) -> list[dict[str, Any]]:
     for i, item in enumerate(items):
         if not isinstance(item, Mapping) or set(item) != {"task", "duration_s"}:
             raise SettingError(f"plan item {i + 1} must have exactly 'task' and "
-                               f"'duration_s'; got {item!r}")
+                               f"'duration_s'; got {_shown(item)}")
         if item["task"] not in TASK_NAMES:
-            raise SettingError(f"plan item {i + 1}: unknown task {item['task']!r}; tasks: "
+            raise SettingError(f"plan item {i + 1}: unknown task {_shown(item['task'])}; tasks: "
                                f"{', '.join(TASK_NAMES)}")
         try:
             dur = parse_value("duration_s", item["duration_s"])

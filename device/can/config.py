@@ -4,7 +4,10 @@ This module owns the file format and every check that can be made before a bus i
 (names, ranges, ids, what the motors can give, the bus-load budget). It opens no bus.
 `load_config(path)` reads a file, `parse_config(data, source)` a dict already read;
 both return a `HardwareConfig` or raise `ConfigError` naming the file, the key path
-(e.g. ``joint[2].gear_ratio``) and the valid range or choices. Shipped examples:
+(e.g. ``joint[2].gear_ratio``) and the valid range or choices (a file that is empty,
+binary, not UTF-8 or not TOML is refused by `read_document` with its name).
+`parse_config_all` gives every problem instead of the first (`device.can.check`, the
+``check-config`` command). Shipped examples:
 `default_config_path(robot)` and `assets/can/*.toml`.
 
 Schema (every key listed; any other key is refused):
@@ -47,7 +50,8 @@ Top level
                          velocity range / gear_ratio).
   cia402 only:
   ``encoder_counts_per_rev``  position counts per motor revolution (0x6064 units),
-                              integer > 0.
+                              integer > 0; at the hard stops the position
+                              must fit 0x6064's INTEGER32 counts.
   ``rated_torque_nm``         0x6076 motor rated torque [N·m] (0x6071 / 0x6077 are per
                               mille of it), > 0.
   ``max_torque_permille``     0x6072 max torque, per mille of rated, integer 1..32767,
@@ -105,6 +109,8 @@ NODE_ID_RANGE = (1, 127)
 BITRATE_RANGE = budget.NOMINAL_BITRATE_RANGE
 DATA_BITRATE_MAX = budget.DATA_BITRATE_MAX
 BUS_LOAD_LIMIT = 0.8
+#: the largest position a CiA 402 drive reports (0x6064 position actual, INTEGER32)
+POSITION_COUNTS_MAX = 2**31 - 1
 GRIP_FULL_SCALE_N = 200.0
 
 _TOP_KEYS = ("robot", "servo_rate_hz", "feedback_timeout_periods", "ak_local_gains", "bus",
@@ -277,59 +283,107 @@ class HardwareConfig:
 
 def _bus_frames(bus: BusConfig, joints: tuple[JointConfig, ...],
                 sensors: tuple[SensorConfig, ...]) -> budget.CycleFrames:
-    n_cia = sum(j.protocol == "cia402" for j in joints)
-    n_ak = sum(j.protocol == "ak_mit" for j in joints)
+    return bus_cycle_frames(bus, sum(j.protocol == "cia402" for j in joints),
+                            sum(j.protocol == "ak_mit" for j in joints),
+                            tuple(s.payload_bytes for s in sensors))
+
+
+def bus_cycle_frames(bus: BusConfig, n_cia402: int, n_ak_mit: int,
+                     sensor_payloads: tuple[int, ...] = ()) -> budget.CycleFrames:
+    """The traffic per servo cycle of `n_cia402` CiA 402 drives, `n_ak_mit` AK motors and
+    CANopen sensors with TPDOs of `sensor_payloads` [bytes] on `bus` (see `budget`)."""
     frames = budget.CycleFrames(())
-    if n_cia or sensors:
-        frames = budget.cia402_cycle(n_cia, fd=bus.fd)
-        if sensors:
-            frames = frames + budget.sensor_cycle(s.payload_bytes for s in sensors)
-    if n_ak:
-        frames = frames + budget.ak_mit_cycle(n_ak)
+    if n_cia402 or sensor_payloads:
+        frames = budget.cia402_cycle(n_cia402, fd=bus.fd)
+        if sensor_payloads:
+            frames = frames + budget.sensor_cycle(sensor_payloads)
+    if n_ak_mit:
+        frames = frames + budget.ak_mit_cycle(n_ak_mit)
     return frames
 
 
 # ------------------------------------------------------------------------ parsing
-class _Table:
-    """One TOML table being read: its key path for messages and the keys it may have."""
+class _Skip(Exception):
+    """A collecting parse (`parse_config_all`) cannot read this table on: its problem is
+    recorded, the parse goes on with the next one."""
 
-    def __init__(self, source: str, path: str, data: Any, allowed: tuple[str, ...]) -> None:
-        self.source, self.path = source, path
+
+#: a value that failed its check in a collecting parse (its problem is recorded)
+BAD: Any = type("Bad", (), {"__repr__": lambda self: "BAD"})()
+
+
+def _finite(value: Any) -> bool:
+    """A TOML number that is finite as a float (TOML integers are unbounded here)."""
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        return False
+    try:
+        return math.isfinite(float(value))
+    except OverflowError:
+        return False
+
+
+class _Table:
+    """One TOML table being read: its key path for messages and the keys it may have.
+    With `problems` None the first problem raises `ConfigError`; with a list each one is
+    appended and the failed value reads as `BAD` (`bad` counts them)."""
+
+    def __init__(self, source: str, path: str, data: Any, allowed: tuple[str, ...],
+                 problems: list[str] | None = None) -> None:
+        self.source, self.path, self.problems = source, path, problems
+        self.bad = 0
         if not isinstance(data, Mapping):
             self.fail("", f"must be a table, got {type(data).__name__} {data!r}")
         self.data = data
         for key in data:
-            if key not in allowed:
-                self.fail(key, f"unknown key; valid keys: {', '.join(allowed)}")
+            if key not in allowed:  # a problem, but the table's own values stay usable
+                self.report(key, f"unknown key; valid keys: {', '.join(allowed)}",
+                            value_bad=False)
 
     def key(self, key: str) -> str:
         return f"{self.path}.{key}" if self.path and key else (self.path or key)
 
+    def report(self, key: str, message: str, value_bad: bool = True) -> Any:
+        """A problem at `key`: raised (strict), or recorded and `BAD` returned (`bad`
+        counts the values that failed)."""
+        text = f"{self.source}: {self.key(key)}: {message}"
+        if self.problems is None:
+            raise ConfigError(text)
+        self.problems.append(text)
+        self.bad += value_bad
+        return BAD
+
     def fail(self, key: str, message: str) -> None:
-        raise ConfigError(f"{self.source}: {self.key(key)}: {message}")
+        """A problem after which this table cannot be read on (`_Skip` when collecting)."""
+        self.report(key, message)
+        raise _Skip
 
     def get(self, key: str, valid: str, default: Any = ...) -> Any:
         """The value at `key`, else `default`; a missing key without default fails."""
         if key in self.data:
             return self.data[key]
         if default is ...:
-            self.fail(key, f"missing; expected {valid}")
+            return self.report(key, f"missing; expected {valid}")
         return default
 
     def string(self, key: str, choices: tuple[str, ...] | None = None) -> str:
         valid = f"one of {', '.join(repr(c) for c in choices)}" if choices else "a string"
         value = self.get(key, valid)
-        if not isinstance(value, str) or not value or (choices and value not in choices):
-            self.fail(key, f"must be {valid if choices else 'a non-empty string'}, "
-                           f"got {value!r}")
+        if value is BAD:
+            return value
+        if not isinstance(value, str) or not value or (choices is not None
+                                                       and value not in choices):
+            return self.report(key, f"must be {valid if choices else 'a non-empty string'}, "
+                                    f"got {value!r}")
         return value
 
     def integer(self, key: str, lo: int, hi: int | None, default: Any = ...) -> int:
         valid = f"an integer in {lo}..{hi}" if hi is not None else f"an integer ≥ {lo}"
         value = self.get(key, valid, default)
+        if value is BAD:
+            return value
         if (not isinstance(value, int) or isinstance(value, bool) or value < lo
                 or (hi is not None and value > hi)):
-            self.fail(key, f"must be {valid}, got {value!r}")
+            return self.report(key, f"must be {valid}, got {value!r}")
         return value
 
     def number(self, key: str, *, lo: float | None = None, hi: float | None = None,
@@ -341,37 +395,45 @@ class _Table:
         else:
             valid = f"a number in {'(' if lo_open else '['}{lo:g}, {hi:g}]"
         value = self.get(key, valid, default)
-        ok = (isinstance(value, int | float) and not isinstance(value, bool)
-              and math.isfinite(value))
+        if value is BAD:
+            return value
+        ok = _finite(value)
         if ok and lo is not None:
             ok = value > lo if lo_open else value >= lo
         if ok and hi is not None:
             ok = value <= hi
         if not ok:
-            self.fail(key, f"must be {valid}, got {value!r}")
+            return self.report(key, f"must be {valid}, got {value!r}")
         return float(value)
 
     def boolean(self, key: str, default: bool) -> bool:
         value = self.get(key, "true or false", default)
-        if not isinstance(value, bool):
-            self.fail(key, f"must be true or false, got {value!r}")
+        if value is not BAD and not isinstance(value, bool):
+            return self.report(key, f"must be true or false, got {value!r}")
         return value
 
 
-def _array(source: str, data: Mapping[str, Any], key: str) -> list[Any]:
+def _array(source: str, data: Mapping[str, Any], key: str,
+           problems: list[str] | None = None) -> list[Any]:
+    """The array of tables at `key` ([] after a problem recorded in `problems`)."""
     if key not in data:
-        raise ConfigError(f"{source}: {key}: missing; expected one or more [[{key}]] tables")
-    value = data[key]
-    if not isinstance(value, list) or not value:
-        raise ConfigError(f"{source}: {key}: must be one or more [[{key}]] tables, "
-                          f"got {type(value).__name__} {value!r}")
-    return value
+        message = f"{source}: {key}: missing; expected one or more [[{key}]] tables"
+    elif not isinstance(data[key], list) or not data[key]:
+        message = (f"{source}: {key}: must be one or more [[{key}]] tables, "
+                   f"got {type(data[key]).__name__} {data[key]!r}")
+    else:
+        return data[key]
+    if problems is None:
+        raise ConfigError(message)
+    problems.append(message)
+    return []
 
 
 @functools.lru_cache(maxsize=8)
-def _robot_info(name: str) -> tuple[tuple[str, ...], tuple[float, ...], tuple[float, ...],
+def robot_limits(name: str) -> tuple[tuple[str, ...], tuple[float, ...], tuple[float, ...],
                                     tuple[float, ...]]:
-    """(joint names, tau_max [N·m], hard_lower, hard_upper [rad]) of a robot model."""
+    """(joint names, tau_max [N·m], hard_lower, hard_upper [rad]) of a robot model
+    (built once per process)."""
     from device.robots import load_robot
 
     robot = load_robot(name)
@@ -385,45 +447,57 @@ def _interfaces() -> tuple[str, ...]:
     return tuple(sorted(can.interfaces.VALID_INTERFACES))
 
 
-def _parse_bus(source: str, i: int, data: Any) -> BusConfig:
-    t = _Table(source, f"bus[{i}]", data, _BUS_KEYS)
+def _parse_bus(source: str, i: int, data: Any,
+               problems: list[str] | None = None) -> BusConfig:
+    t = _Table(source, f"bus[{i}]", data, _BUS_KEYS, problems)
     name = t.string("name")
     interface = t.string("interface", _interfaces())
     channel = t.get("channel", "a string or an integer")
-    if not ((isinstance(channel, str) and channel)
-            or (isinstance(channel, int) and not isinstance(channel, bool))):
-        t.fail("channel", f"must be a non-empty string or an integer, got {channel!r}")
+    if channel is not BAD and not ((isinstance(channel, str) and channel)
+                                   or (isinstance(channel, int)
+                                       and not isinstance(channel, bool))):
+        channel = t.report("channel", f"must be a non-empty string or an integer, got "
+                                      f"{channel!r}")
     bitrate = t.integer("bitrate", *BITRATE_RANGE)
     fd = t.boolean("fd", False)
     data_bitrate = None
-    if "data_bitrate" in t.data:
+    if "data_bitrate" in t.data and fd is not BAD:
         if not fd:
-            t.fail("data_bitrate", "only valid with fd = true")
-        data_bitrate = t.integer("data_bitrate", bitrate, DATA_BITRATE_MAX)
+            data_bitrate = t.report("data_bitrate", "only valid with fd = true")
+        elif bitrate is not BAD:
+            data_bitrate = t.integer("data_bitrate", bitrate, DATA_BITRATE_MAX)
+    if t.bad:
+        raise _Skip
     return BusConfig(name, interface, channel, bitrate, fd, data_bitrate)
 
 
+def _bus_name(t: _Table, buses: Mapping[str, BusConfig]) -> str:
+    if not buses:  # only in a collecting parse: every [[bus]] had a problem
+        return t.report("bus", "refers to a bus, but no [[bus]] table could be read")
+    return t.string("bus", tuple(buses))
+
+
 def _parse_joint(source: str, i: int, data: Any, buses: Mapping[str, BusConfig],
-                 robot: str) -> JointConfig:
-    names, tau_max, hard_lower, hard_upper = _robot_info(robot)
+                 robot: str, problems: list[str] | None = None) -> JointConfig:
+    names, tau_max, hard_lower, hard_upper = robot_limits(robot)
     allowed = _JOINT_COMMON + _JOINT_ONLY["cia402"] + _JOINT_ONLY["ak_mit"]
-    t = _Table(source, f"joint[{i}]", data, allowed)
+    t = _Table(source, f"joint[{i}]", data, allowed, problems)
     protocol = t.string("protocol", PROTOCOLS)
     for other, keys in _JOINT_ONLY.items():
         for key in keys:
-            if other != protocol and key in t.data:
-                t.fail(key, f"only valid with protocol {other!r}; valid keys for {protocol!r}:"
-                            f" {', '.join(_JOINT_COMMON + _JOINT_ONLY[protocol])}")
+            if protocol is not BAD and other != protocol and key in t.data:
+                t.report(key, f"only valid with protocol {other!r}; valid keys for "
+                              f"{protocol!r}: {', '.join(_JOINT_COMMON + _JOINT_ONLY[protocol])}")
     name = t.string("name")
-    if i < len(names) and name != names[i]:
-        t.fail("name", f"must be {names[i]!r} (robot {robot!r} joints in order: "
-                       f"{', '.join(names)}), got {name!r}")
-    bus = t.string("bus", tuple(buses))
+    if name is not BAD and i < len(names) and name != names[i]:
+        t.report("name", f"must be {names[i]!r} (robot {robot!r} joints in order: "
+                         f"{', '.join(names)}), got {name!r}")
+    bus = _bus_name(t, buses)
     node_id = t.integer("node_id", *NODE_ID_RANGE)
     gear = t.number("gear_ratio", lo=0.0)
     direction = t.get("direction", "+1 or -1")
-    if isinstance(direction, bool) or direction not in (1, -1):
-        t.fail("direction", f"must be +1 or -1, got {direction!r}")
+    if direction is not BAD and (isinstance(direction, bool) or direction not in (1, -1)):
+        direction = t.report("direction", f"must be +1 or -1, got {direction!r}")
     zero = t.number("zero_offset_rad")
     torque = t.number("torque_limit_nm", lo=0.0)
     speed = t.number("speed_limit_rad_s", lo=0.0)
@@ -432,29 +506,41 @@ def _parse_joint(source: str, i: int, data: Any, buses: Mapping[str, BusConfig],
         fields["encoder_counts_per_rev"] = t.integer("encoder_counts_per_rev", 1, 2**31 - 1)
         fields["rated_torque_nm"] = t.number("rated_torque_nm", lo=0.0)
         fields["max_torque_permille"] = t.integer("max_torque_permille", 1, 32767, 1000)
-    else:
+    elif protocol == "ak_mit":
         fields["model"] = t.string("model", tuple(AK_MODELS))
-        if buses[bus].fd:
-            t.fail("bus", f"bus {bus!r} is CAN FD; AK motors are classical CAN only "
-                          "(use a bus with fd = false)")
+        if bus is not BAD and buses[bus].fd:
+            t.report("bus", f"bus {bus!r} is CAN FD; AK motors are classical CAN only "
+                            "(use a bus with fd = false)")
+    if t.bad:
+        raise _Skip  # only a joint read in full is checked against the model and budget
     joint = JointConfig(i, name, bus, protocol, node_id, gear, int(direction), zero, torque,
                         speed, **fields)
     if i < len(tau_max) and torque > tau_max[i]:
-        t.fail("torque_limit_nm", f"must be ≤ {tau_max[i]:g} N·m (robot {robot!r} model's "
-                                  f"limit for {name}), got {torque:g}")
+        t.report("torque_limit_nm", f"must be ≤ {tau_max[i]:g} N·m (robot {robot!r} model's "
+                                    f"limit for {name}), got {torque:g}")
     capability = joint.max_joint_torque_nm
     if torque > capability * (1 + 1e-12):
         how = (f"{joint.model} t_max {joint.limits.t_max_nm:g} N·m × gear {gear:g}"
                if joint.limits else
                f"rated {joint.rated_torque_nm:g} N·m × {joint.max_torque_permille}‰ × gear "
                f"{gear:g}")
-        t.fail("torque_limit_nm", f"must be ≤ {capability:g} N·m ({how}), got {torque:g}")
+        t.report("torque_limit_nm", f"must be ≤ {capability:g} N·m ({how}), got {torque:g}")
+    if joint.encoder_counts_per_rev is not None and i < len(hard_lower):
+        counts = [joint.motor_position_rad(q) / (2 * math.pi) * joint.encoder_counts_per_rev
+                  for q in (hard_lower[i], hard_upper[i])]
+        if max(map(abs, counts)) > POSITION_COUNTS_MAX:
+            t.report("encoder_counts_per_rev",
+                     f"the hard stops [{hard_lower[i]:.4f}, {hard_upper[i]:.4f}] rad put the "
+                     f"position at [{min(counts):.4g}, {max(counts):.4g}] counts, beyond the "
+                     f"drive's INTEGER32 position (0x6064, ±{POSITION_COUNTS_MAX}); lower "
+                     f"encoder_counts_per_rev × gear_ratio or move zero_offset_rad into "
+                     f"the range, got {joint.encoder_counts_per_rev}")
     if joint.limits is not None:
         v_max = joint.limits.v_max_rad_s / gear
         if speed > v_max:
-            t.fail("speed_limit_rad_s", f"must be ≤ {v_max:g} rad/s ({joint.model} "
-                                        f"±{joint.limits.v_max_rad_s:g} rad/s / gear {gear:g}),"
-                                        f" got {speed:g}")
+            t.report("speed_limit_rad_s", f"must be ≤ {v_max:g} rad/s ({joint.model} "
+                                          f"±{joint.limits.v_max_rad_s:g} rad/s / gear "
+                                          f"{gear:g}), got {speed:g}")
         if i < len(hard_lower):
             p = [joint.motor_position_rad(q) for q in (hard_lower[i], hard_upper[i])]
             if max(map(abs, p)) > joint.limits.p_max_rad:
@@ -463,41 +549,72 @@ def _parse_joint(source: str, i: int, data: Any, buses: Mapping[str, BusConfig],
                 fix = (f"a zero offset in [{lo:.4f}, {hi:.4f}] rad fits" if lo <= hi else
                        f"no zero offset fits; gear_ratio ≤ "
                        f"{2 * joint.limits.p_max_rad / (hard_upper[i] - hard_lower[i]):.3g}")
-                t.fail("zero_offset_rad",
-                       f"the hard stops [{hard_lower[i]:.4f}, {hard_upper[i]:.4f}] rad put the "
-                       f"motor at [{min(p):.2f}, {max(p):.2f}] rad, outside the {joint.model}'s "
-                       f"±{joint.limits.p_max_rad:g} rad ({fix}), got {zero:g}")
+                t.report("zero_offset_rad",
+                         f"the hard stops [{hard_lower[i]:.4f}, {hard_upper[i]:.4f}] rad put "
+                         f"the motor at [{min(p):.2f}, {max(p):.2f}] rad, outside the "
+                         f"{joint.model}'s ±{joint.limits.p_max_rad:g} rad ({fix}), got "
+                         f"{zero:g}")
     return joint
 
 
-def _parse_sensor(source: str, kind: str, data: Any,
-                  buses: Mapping[str, BusConfig]) -> SensorConfig:
+def _parse_sensor(source: str, kind: str, data: Any, buses: Mapping[str, BusConfig],
+                  problems: list[str] | None = None) -> SensorConfig:
     key = f"{kind}_sensor"
-    t = _Table(source, key, data, _SENSOR_KEYS[kind])
+    t = _Table(source, key, data, _SENSOR_KEYS[kind], problems)
     node_id = t.integer("node_id", *NODE_ID_RANGE)
-    bus = t.string("bus", tuple(buses))
+    bus = _bus_name(t, buses)
     tpdo = t.integer("tpdo", 1, 4)
     axes = _SENSOR_AXES[kind]
     valid = "a number > 0" + (f" or a list of {axes} numbers > 0" if axes > 1 else "")
     raw = t.get("scale_n_per_count", valid)
     items = raw if isinstance(raw, list) and axes > 1 else [raw]
-    if not ((len(items) == axes or not isinstance(raw, list))
-            and all(isinstance(x, int | float) and not isinstance(x, bool)
-                    and math.isfinite(x) and x > 0 for x in items)):
-        t.fail("scale_n_per_count", f"must be {valid} [N per count], got {raw!r}")
-    scale = tuple(float(x) for x in items) * (axes if len(items) == 1 else 1)
+    if raw is not BAD and not ((len(items) == axes or not isinstance(raw, list))
+                               and all(_finite(x) and x > 0 for x in items)):
+        t.report("scale_n_per_count", f"must be {valid} [N per count], got {raw!r}")
     full_scale = None
     if kind == "grip":
         full_scale = t.number("full_scale_n", lo=0.0, default=GRIP_FULL_SCALE_N)
+    if t.bad:
+        raise _Skip
+    scale = tuple(float(x) for x in items) * (axes if len(items) == 1 else 1)
     return SensorConfig(kind, node_id, bus, tpdo, scale, full_scale)
 
 
 def parse_config(data: Mapping[str, Any], source: str) -> HardwareConfig:
     """Check a parsed TOML document (`source` names it in messages) and return the
-    `HardwareConfig`; every problem is a `ConfigError` (schema: module docstring)."""
+    `HardwareConfig`; the first problem is a `ConfigError` (schema: module docstring)."""
+    config = _parse(data, source, None)
+    assert config is not None
+    return config
+
+
+def parse_config_all(data: Any, source: str
+                     ) -> tuple[HardwareConfig | None, tuple[str, ...]]:
+    """Every problem of a parsed TOML document, not only the first (each message as
+    `parse_config` would raise it), and the `HardwareConfig` when the document could be
+    read into one (it is usable only without problems). A table that cannot be read (not
+    a table, a field of the wrong type) is left out of the cross checks; the joints are
+    checked only against a valid `robot`, the buses' budgets only with a valid
+    `servo_rate_hz`."""
+    problems: list[str] = []
+    config = _parse(data, source, problems)
+    return config, tuple(problems)
+
+
+def _parse(data: Any, source: str, problems: list[str] | None) -> HardwareConfig | None:
+    """`parse_config` (`problems` None: the first problem raises) or `parse_config_all`
+    (each problem appended to `problems`; None when no config can be built)."""
     from device.robots import KNOWN_ROBOTS
 
-    top = _Table(source, "", data, _TOP_KEYS)
+    def problem(message: str) -> None:
+        if problems is None:
+            raise ConfigError(message)
+        problems.append(message)
+
+    try:
+        top = _Table(source, "", data, _TOP_KEYS, problems)
+    except _Skip:
+        return None
     robot = top.string("robot", KNOWN_ROBOTS)
     rate = top.number("servo_rate_hz", lo=SERVO_RATE_RANGE_HZ[0], hi=SERVO_RATE_RANGE_HZ[1],
                       lo_open=False, default=1000.0)
@@ -505,22 +622,41 @@ def parse_config(data: Mapping[str, Any], source: str) -> HardwareConfig:
     local_gains = top.boolean("ak_local_gains", False)
 
     buses: dict[str, BusConfig] = {}
-    for i, raw in enumerate(_array(source, data, "bus")):
-        bus = _parse_bus(source, i, raw)
+    for i, raw in enumerate(_array(source, data, "bus", problems)):
+        try:
+            bus = _parse_bus(source, i, raw, problems)
+        except _Skip:
+            continue
         if bus.name in buses:
-            raise ConfigError(f"{source}: bus[{i}].name: {bus.name!r} is already used; bus "
-                              "names must be unique")
+            problem(f"{source}: bus[{i}].name: {bus.name!r} is already used; bus names "
+                    "must be unique")
+            continue
         buses[bus.name] = bus
 
-    names = _robot_info(robot)[0]
-    raw_joints = _array(source, data, "joint")
-    joints = tuple(_parse_joint(source, i, raw, buses, robot) for i, raw in enumerate(raw_joints))
-    if len(joints) != len(names):
-        raise ConfigError(f"{source}: joint: robot {robot!r} has {len(names)} joints "
-                          f"({', '.join(names)}), got {len(joints)} [[joint]] tables")
+    joints: list[JointConfig] = []
+    if robot is not BAD:
+        names = robot_limits(robot)[0]
+        raw_joints = _array(source, data, "joint", problems)
+        for i, raw in enumerate(raw_joints):
+            try:
+                joints.append(_parse_joint(source, i, raw, buses, robot, problems))
+            except _Skip:
+                continue
+        if raw_joints and len(raw_joints) != len(names):
+            problem(f"{source}: joint: robot {robot!r} has {len(names)} joints "
+                    f"({', '.join(names)}), got {len(raw_joints)} [[joint]] tables")
+    elif "joint" in data:
+        problem(f"{source}: joint: not checked, as robot is not valid (each [[joint]] is "
+                f"checked against the robot model's joints)")
 
-    sensors = {kind: _parse_sensor(source, kind, data[f"{kind}_sensor"], buses)
-               for kind in ("force", "grip") if f"{kind}_sensor" in data}
+    sensors: dict[str, SensorConfig] = {}
+    for kind in ("force", "grip"):
+        if f"{kind}_sensor" in data:
+            try:
+                sensors[kind] = _parse_sensor(source, kind, data[f"{kind}_sensor"], buses,
+                                              problems)
+            except _Skip:
+                continue
 
     used: dict[tuple[str, int], str] = {}
     nodes = [(f"joint[{j.index}]", j.bus, j.node_id) for j in joints]
@@ -528,44 +664,74 @@ def parse_config(data: Mapping[str, Any], source: str) -> HardwareConfig:
     for where, bus_name, node_id in nodes:
         other = used.setdefault((bus_name, node_id), where)
         if other != where:
-            raise ConfigError(f"{source}: {where}.node_id: {node_id} is already used by "
-                              f"{other} on bus {bus_name!r}; node ids must be unique per bus "
-                              f"(1..127)")
+            problem(f"{source}: {where}.node_id: {node_id} is already used by {other} on bus "
+                    f"{bus_name!r}; node ids must be unique per bus (1..127)")
 
-    if local_gains and not any(j.protocol == "ak_mit" for j in joints):
-        raise ConfigError(f"{source}: ak_local_gains: true needs ak_mit joints (CiA 402 "
-                          f"drives in cyclic synchronous torque mode have no local gains); "
-                          f"remove it or set it to false")
-    config = HardwareConfig(source, robot, rate, timeout, tuple(buses.values()), joints,
-                            sensors.get("force"), sensors.get("grip"), local_gains)
+    if local_gains is True and not any(j.protocol == "ak_mit" for j in joints):
+        problem(f"{source}: ak_local_gains: true needs ak_mit joints (CiA 402 drives in "
+                f"cyclic synchronous torque mode have no local gains); remove it or set it "
+                f"to false")
+    if BAD in (robot, rate, timeout, local_gains):
+        return None
+    config = HardwareConfig(source, robot, rate, timeout, tuple(buses.values()),
+                            tuple(joints), sensors.get("force"), sensors.get("grip"),
+                            local_gains)
     for i, bus in enumerate(config.buses):
         on_bus = config.joints_on(bus.name)
         if any(j.protocol == "ak_mit" for j in on_bus) and (
                 config.sensors_on(bus.name) or any(j.protocol == "cia402" for j in on_bus)):
-            raise ConfigError(f"{source}: bus[{i}] ({bus.name}): ak_mit motors cannot share a "
-                              "bus with CANopen nodes (AK replies use CAN id 0x000, CANopen's "
-                              "NMT); put them on separate buses")
+            problem(f"{source}: bus[{i}] ({bus.name}): ak_mit motors cannot share a bus with "
+                    "CANopen nodes (AK replies use CAN id 0x000, CANopen's NMT); put them on "
+                    "separate buses")
+            continue
         try:
             budget.check_bus_load(config.bus_frames(bus.name), rate, bus.bitrate, fd=bus.fd,
                                   data_bitrate=bus.data_bitrate, limit=BUS_LOAD_LIMIT,
                                   what=f"bus {bus.name!r}")
         except budget.BusBudgetError as e:
-            raise ConfigError(f"{source}: bus[{i}] ({bus.name}): {e}") from e
+            problem(f"{source}: bus[{i}] ({bus.name}): {e}")
     return config
+
+
+def read_document(path: str | Path) -> dict[str, Any]:
+    """The TOML document at `path`, as a dict; a `ConfigError` naming the file when it
+    cannot be read, is empty, is binary (a NUL byte), is not UTF-8 text, is not valid
+    TOML (a truncated file usually is not) or nests too deeply to parse."""
+    path = Path(path)
+    try:
+        raw = path.read_bytes()
+    except OSError as e:
+        raise ConfigError(f"{path}: cannot read: {e.strerror or e}") from e
+    if not raw.strip():
+        raise ConfigError(f"{path}: the file is empty; expected a TOML hardware "
+                          f"description (examples: {CONFIG_DIR}/*.toml)")
+    nul = raw.find(b"\x00")
+    if nul >= 0:
+        raise ConfigError(f"{path}: not a text file (a NUL byte at offset {nul}); expected "
+                          f"a TOML hardware description")
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as e:
+        raise ConfigError(f"{path}: not UTF-8 text (byte 0x{raw[e.start]:02x} at offset "
+                          f"{e.start}); a TOML file must be UTF-8") from None
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as e:
+        raise ConfigError(f"{path}: not valid TOML: {e}") from e
+    except RecursionError:
+        raise ConfigError(f"{path}: not valid TOML here: arrays or tables nested too "
+                          f"deeply to read") from None
+    if not data:
+        raise ConfigError(f"{path}: holds no settings (only comments or blank lines); "
+                          f"expected a TOML hardware description (examples: "
+                          f"{CONFIG_DIR}/*.toml)")
+    return data
 
 
 def load_config(path: str | Path) -> HardwareConfig:
     """Read and check the TOML hardware description at `path` (`ConfigError` on any
-    problem, naming the file)."""
-    path = Path(path)
-    try:
-        with path.open("rb") as f:
-            data = tomllib.load(f)
-    except OSError as e:
-        raise ConfigError(f"{path}: cannot read: {e.strerror or e}") from e
-    except tomllib.TOMLDecodeError as e:
-        raise ConfigError(f"{path}: not valid TOML: {e}") from e
-    return parse_config(data, str(path))
+    problem, naming the file: `read_document`, then `parse_config`)."""
+    return parse_config(read_document(path), str(Path(path)))
 
 
 def default_config_path(robot: str) -> Path:

@@ -13,6 +13,27 @@ simulated patient's hand (`set_human`) goes to the plant, as with `SimBackend`.
 The configuration is the robot's shipped one (`assets/can/<robot>.toml`, or
 `<robot>_ak.toml` for MIT mode) with each bus moved onto its own virtual channel
 (``<channel>-<bus name>``); all its joints must use `protocol`.
+
+**Fault injection** (`Backend.inject_fault` hands the CAN kinds of `device.faults` to
+`_inject_fault`): the fault is made in the emulator at the next `write`, where the
+emulator is idle (the previous step's frames are all in), so the first SYNC or command
+that meets it is that write's and a lockstep run stays deterministic up to the stop (after
+a bus-off the drives on the dead bus react on their own wall-clock timers, as their
+heartbeat watchdog always has). What each makes:
+
+- ``bus-off``: the bus of the first joint (its drive's bus, e.g. rehab3d's ``can0``) goes
+  bus-off (`Emulator.bus_off`: nothing travels on it, and the master's controller
+  reports it with a bus-off error frame);
+- ``emcy[:CODE]``: the first joint's drive faults with EMCY CODE (`Emulator.inject_emcy`),
+  one of `device.can.emulator.EMCY_CODES`; CiA 402 only — AK motors in MIT mode have no
+  EMCY, which is refused;
+- ``power-cut``: every drive loses its supply (`Emulator.supply_cut`: dark, zero torque,
+  brake). The power stays off for the rest of the run; when an emulator's
+  `supply_restore` brings it back, the drives boot in NMT PRE-OPERATIONAL with their
+  defaults and the master, latched, keeps braking.
+
+`check_can_fault(fault, robot)` (and `EmulatedCanBackend.check_fault`) refuses what this
+device cannot make; a run calls it before it starts.
 """
 
 from __future__ import annotations
@@ -26,6 +47,7 @@ from typing import Any
 import numpy as np
 
 from device.backend import Backend, HumanInput, Sensors
+from device.faults import CAN_KINDS, Fault
 from device.robots.base import Robot
 
 PROTOCOLS = ("cia402", "ak_mit")
@@ -98,6 +120,34 @@ def emulator_sensors(cfg: Any) -> list[Any]:
                        s.scale_n_per_count, s.full_scale_n) for s in cfg.sensors]
 
 
+def check_can_fault(fault: Fault, robot: str, protocol: str | None = None) -> None:
+    """Refuse, with a `ValueError` naming what would be valid, a CAN fault the emulated
+    `robot` (its shipped configuration, `protocol` if given) cannot make: a kind that is
+    not a CAN one, `emcy` on AK motors (MIT mode has no EMCY), an EMCY code the emulated
+    drive does not raise (`device.can.emulator.EMCY_CODES`). Pure but for reading the
+    shipped configuration; call it before a run starts."""
+    from device.can.emulator import EMCY_CODES
+
+    if fault.kind not in CAN_KINDS:
+        raise ValueError(f"{fault.token()}: not a CAN fault; the CAN faults are "
+                         f"{', '.join(CAN_KINDS)}")
+    if fault.kind != "emcy":
+        return
+    if protocol is None:
+        protocol = _shipped_config(robot, None).joints[0].protocol
+    if protocol != "cia402":
+        valid = ", ".join(k for k in CAN_KINDS if k != "emcy")
+        raise ValueError(
+            f"{fault.token()}: {robot}'s joints are T-Motor AK motors in MIT mode (protocol "
+            f"{protocol}), which has no EMCY (a CANopen CiA 301 service, CiA 402 drives "
+            f"only); the CAN faults valid here: {valid}")
+    code = fault.emcy_code
+    if code not in EMCY_CODES:
+        valid = ", ".join(f"0x{c:04X} ({name})" for c, name in EMCY_CODES.items())
+        raise ValueError(f"{fault.token()}: EMCY code 0x{code:04X} is not one the emulated "
+                         f"drive raises; valid codes: {valid}")
+
+
 class EmulatedCanBackend(Backend):
     """The master and the emulated drives and sensors of `robot` on virtual channels
     (see the module docstring). `protocol` is "cia402", "ak_mit" or None (the shipped
@@ -116,14 +166,23 @@ class EmulatedCanBackend(Backend):
         self.torque_limits_nm = np.array(self.config.torque_limits_nm)
         self.emulator: Any = None
         self.master: Any = None
+        self._last_error: Any = None
         self._cm: Any = None
         self._human: HumanInput | None = None
         self._human_pending = False
+        #: what each injected CAN fault did, in order: (fault, description)
+        self.faults_made: list[tuple[Fault, str]] = []
 
     @property
     def grip_full_scale_n(self) -> float:
         """The grip sensor's full scale [N] (the config's; the plant uses the same)."""
         return float(self.config.grip_full_scale_n)
+
+    @property
+    def last_error(self) -> Any:
+        """The master's latched stop (`CanBackendError`: its message names the bus, node
+        and code), None before any; kept after `close`."""
+        return self._last_error if self.master is None else self.master.last_error
 
     def _open(self) -> None:
         from device.can.emulator import run_emulator
@@ -154,6 +213,7 @@ class EmulatedCanBackend(Backend):
     def _close(self) -> None:
         try:
             if self.master is not None:
+                self._last_error = self.master.last_error
                 self.master.close()
         finally:
             self.master = None
@@ -163,12 +223,49 @@ class EmulatedCanBackend(Backend):
         return self.master.read()
 
     def _write(self, tau: np.ndarray, brake: bool) -> None:
+        self._make_faults()
         self._hand_over()
         self.master.write(tau, brake)
 
     def _write_local(self, tau: np.ndarray, kp: np.ndarray, kd: np.ndarray) -> None:
+        self._make_faults()
         self._hand_over()
         self.master.write(tau, False, (kp, kd))
+
+    # ------------------------------------------------------------ fault injection
+    def check_fault(self, fault: Fault) -> None:
+        """`check_can_fault` for this backend's robot and protocol."""
+        check_can_fault(fault, self.robot.name, self.protocol)
+
+    def clear_faults(self) -> None:
+        """Forget injected faults, the CAN ones not yet made included."""
+        super().clear_faults()
+        self._can_pending: list[Fault] = []
+
+    def _inject_fault(self, fault: Fault) -> None:
+        """Check the fault, then make it at the next `write` (module docstring)."""
+        self.check_fault(fault)
+        self._can_pending.append(fault)
+
+    def _make_faults(self) -> None:
+        pending = self._can_pending
+        while pending and self.emulator is not None:
+            fault = pending.pop(0)
+            emu, cfg = self.emulator, self.config
+            first = cfg.joints[0]
+            if fault.kind == "bus-off":
+                bus = cfg.bus(first.bus)
+                emu.bus_off(bus.channel)
+                joints = ", ".join(j.name for j in cfg.joints_on(bus.name))
+                what = f"bus {bus.name!r} ({joints}) bus-off"
+            elif fault.kind == "emcy":
+                emu.inject_emcy(first.node_id, fault.emcy_code)
+                what = f"EMCY {fault.arg} from node {first.node_id} ({first.name})"
+            else:
+                emu.supply_cut()
+                what = (f"supply cut to every drive (nodes "
+                        f"{', '.join(str(j.node_id) for j in cfg.joints)})")
+            self.faults_made.append((fault, what))
 
     def _hand_over(self) -> None:
         if self._human_pending and self.emulator is not None:

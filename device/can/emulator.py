@@ -133,6 +133,28 @@ with zero torque; CiA 402 drives (logic power stays) go to switch on disabled wi
 cleared, report torque actual 0 and refuse to switch on until `power_restore()`; AK
 motors go dark (no replies; frames still advance time) and come back in rest mode.
 
+**Drive supply cut** (`Emulator.supply_cut(node_ids)`, `supply_restore(node_ids)`; every
+drive by default): the drives lose their supply, logic and motor power both. An unpowered
+drive is dark — it neither answers nor sends anything (no TPDO, heartbeat, EMCY or SDO;
+NMT commands are lost) — and its joint gets zero torque and its brake, as with
+`power_cut()`. When the supply returns it boots as from power-on: boot-up message, NMT
+PRE-OPERATIONAL, every object at its EDS default (PDO mapping, heartbeat consumer and
+producer, 0x6060 mode 0; CiA 402 NOT READY → SWITCH ON DISABLED), so no RPDO reaches it
+and it cannot be enabled before a master configures it again. An AK motor comes back in
+rest mode (out of motor mode: it ignores commands until ENTER_MOTOR_MODE).
+
+**Bus-off** (`Emulator.bus_off(channel)`, `bus_restore(channel)`): the channel stops
+carrying frames, as a bus whose every node went bus-off (a short between CAN_H and CAN_L,
+a transceiver stuck dominant): the emulated nodes on it neither receive nor send, and the
+master's side gets the one error frame its own controller reports (CAN id 0x040, the
+class bit of socketcan's CAN_ERR_BUSOFF). A CiA 402 drive finds out at its next
+transmission attempt (its heartbeat, every 0x1017) and takes its 0x6007 abort-connection
+action (CiA 402 lists bus-off among its causes; default 1: fault, zero torque, brake);
+until then it keeps applying its last target torque, as a real CST drive that gets no
+SYNC does. An AK motor gets no commands and goes limp at its CAN timeout. The plant keeps
+stepping once per master cycle on the channels still carrying traffic (lockstep waits
+only for those; with no drive channel left, each SYNC on a sensor channel is a step).
+
 Per-joint motor values come from `config` (see `MotorConfig` and `motor_configs`), the
 same values the master must use. Defaults: gear 1, 65536 increments per revolution,
 rated torque = the joint's tau_max / gear (so 1000 ‰ = tau_max), direction +1, zero
@@ -207,6 +229,9 @@ MIT_MASTER_ID = REPLY_CAN_ID
 #: longest stall measured on a loaded 2-core machine (146 ms) and above the master's
 #: lockstep feedback wait (0.2 s), which stops on a channel that is really gone.
 STEP_TIMEOUT_S = 0.5
+#: The CAN id of the error frame a controller reports bus-off with (socketcan's
+#: CAN_ERR_BUSOFF class bit; python-can keeps it as the error frame's id).
+CAN_ERR_BUSOFF = 0x040
 #: Longest the thread sleeps in recv before re-checking its stop flag [s].
 _IDLE_S = 0.02
 #: Most frames handled in a row before the timers run.
@@ -241,6 +266,19 @@ ABORT_VALUE_LOW = 0x06090032
 EMCY_RESET = 0x0000
 EMCY_COMMUNICATION = 0x8100
 EMCY_HEARTBEAT = 0x8130
+EMCY_BUS_OFF_RECOVERED = 0x8140
+#: The drive faults a test or `--inject emcy:CODE` may raise (`Emulator.inject_emcy`):
+#: the CiA 301 / CiA 402 EMCY codes this package already names (REFERENCES.md "## CAN",
+#: the emulator's own, and the drive faults its tests use).
+EMCY_CODES: dict[int, str] = {
+    0x2310: "continuous over-current",
+    0x4310: "excess temperature, drive",
+    0x8100: "communication error",
+    0x8120: "CAN in error passive mode",
+    0x8130: "heartbeat or life guard error",
+    0x8140: "recovered from bus-off",
+    0x8250: "RPDO timeout",
+}
 
 # NMT, CiA 402 states, statusword bits and modes: device.can.cia402.
 _QUICK_STOP_OPTIONS = (0, 1, 2, 5, 6)
@@ -500,6 +538,8 @@ class EmulatorStats:
     ignored_frames: int = 0
     #: frames that could not be queued to a receiver within the send timeout
     tx_dropped: int = 0
+    #: frames lost on a channel that is bus-off (`Emulator.bus_off`), either way
+    bus_off_lost: int = 0
     syncs: int = 0
     plant_steps: int = 0
     sdo_aborts: int = 0
@@ -680,6 +720,10 @@ class Cia402Drive(_SdoReplies):
         self._hb_lost: set[int] = set()
         self.applied_pm = 0
         self._limited = False
+        #: the drive's supply is on (`Emulator.supply_cut`); off, the drive is dark
+        self.supplied = True
+        #: the drive's controller found its bus off (`Emulator.bus_off`)
+        self.bus_off = False
         self.rpdos = [_Pdo(n, False, 0x1400 + n, 0x1600 + n) for n in range(4)]
         self.tpdos = [_Pdo(n, True, 0x1800 + n, 0x1A00 + n) for n in range(4)]
         self._live: dict[tuple[int, int], Callable[[], Any]] = {
@@ -817,6 +861,9 @@ class Cia402Drive(_SdoReplies):
         self.emu.wake_at(self._hb_next)
 
     def on_nmt(self, command: int) -> None:
+        if not self.supplied:
+            self.emu.stats.ignored_frames += 1
+            return
         now = self._now()
         if command == NMT_START:
             if self.nmt != NMT_OPERATIONAL:
@@ -970,6 +1017,45 @@ class Cia402Drive(_SdoReplies):
             self._internal(SWITCH_ON_DISABLED)
         self.applied_pm = 0
 
+    def supply_cut(self) -> None:
+        """The drive's supply is lost (module docstring): dark, zero torque, brake; its
+        volatile state is gone (NMT state "off", no timers, no SDO transfer)."""
+        self.supplied = False
+        self.nmt = NMT_BOOT
+        self.state = NOT_READY
+        self._cw, self._cw_latch = 0, None
+        self.applied_pm = 0
+        self._limited = False
+        self._hb_next = math.inf
+        self._consumers = []
+        self._hb_lost.clear()
+        self._sdo = None
+        self.bus_off = False
+        for p in self.rpdos:
+            p.pending = None
+
+    def supply_restore(self) -> None:
+        """The supply is back: power-on boot with every object at its default."""
+        if self.supplied:
+            return
+        self.supplied = True
+        self.on_nmt(NMT_RESET_NODE)
+
+    def find_bus_off(self) -> None:
+        """The drive's controller finds its bus off (at a transmission attempt): the
+        0x6007 abort-connection action, once (its EMCY cannot leave the drive)."""
+        if self.bus_off:
+            return
+        self.bus_off = True
+        self._abort_connection(EMCY_COMMUNICATION, emcy=False)
+
+    def bus_recovered(self) -> None:
+        """The bus carries frames again: a drive that had found it off says so (EMCY
+        0x8140, recovered from bus-off); a fault it took stays until a fault reset."""
+        if self.bus_off and self.supplied:
+            self.bus_off = False
+            self.emcy(EMCY_BUS_OFF_RECOVERED)
+
     # ------------------------------------------------------------------ EMCY
     def emcy(self, code: int) -> None:
         if self.nmt not in (NMT_PREOP, NMT_OPERATIONAL):
@@ -1006,9 +1092,13 @@ class Cia402Drive(_SdoReplies):
     def poll(self, now: float) -> float:
         """Run the timers due at `now`; return the next deadline."""
         nxt = math.inf
+        if not self.supplied:
+            return nxt
         if self.state == FAULT_REACTION_ACTIVE:
             self.state = FAULT                                                  # 14
         if self._hb_next <= now:
+            if self.emu.port_off(self.port):  # the heartbeat cannot go out: bus-off
+                self.find_bus_off()
             self.emu.send(0x700 + self.node_id, bytes((self.nmt,)), self.port)
             period = self.values[(0x1017, 0)] / 1000.0
             self._hb_next = (self._hb_next + period if self._hb_next + period > now
@@ -1405,6 +1495,13 @@ class AkMitMotor:
         self.pending = 0
         self.commanded = False
         self.tau_m = 0.0
+        #: the motor's supply is on (`Emulator.supply_cut`)
+        self.supplied = True
+
+    @property
+    def _live(self) -> bool:
+        """Powered: motor power on (`Emulator.power_cut`) and the supply on."""
+        return self.emu.powered and self.supplied
 
     def position(self) -> float:
         return self.cfg.motor_rad(float(self.emu.backend.q[self.joint]), self.zero_rad)
@@ -1422,7 +1519,7 @@ class AkMitMotor:
             return
         now = time.monotonic()
         special = self._mit.special_frame(bytes(data))
-        if not self.emu.powered:
+        if not self._live:
             st.ignored_frames += 1
             if special is None:
                 self.commanded = True
@@ -1468,9 +1565,9 @@ class AkMitMotor:
         return self.last_rx + timeout
 
     def actuation(self) -> tuple[float, bool]:
-        if not (self.motor_mode and self.emu.powered):
+        if not (self.motor_mode and self._live):
             self.tau_m = 0.0
-            return 0.0, not self.emu.powered
+            return 0.0, not self._live
         tau = (self.kp * (self.p_des - self.position()) + self.kd * (self.v_des - self.velocity())
                + self.t_ff)
         t_max = self.limits.t_max_nm
@@ -1479,7 +1576,7 @@ class AkMitMotor:
 
     def after_step(self) -> None:
         self.commanded = False
-        if self.motor_mode and self.emu.powered:
+        if self.motor_mode and self._live:
             for _ in range(self.pending):
                 self._reply()
         self.pending = 0
@@ -1494,6 +1591,14 @@ class AkMitMotor:
         self._zero_gains()
         self.pending = 0
         self.tau_m = 0.0
+
+    def supply_cut(self) -> None:
+        """Supply lost: dark, as a motor power cut; it comes back in rest mode."""
+        self.supplied = False
+        self.power_cut()
+
+    def supply_restore(self) -> None:
+        self.supplied = True
 
 
 # ================================================================ sensor nodes
@@ -1632,6 +1737,8 @@ class _Port:
     drives: list[Any] = field(default_factory=list)
     sensors: list[SensorNode] = field(default_factory=list)
     routes: dict[int, Callable[[bytes], None]] = field(default_factory=dict)
+    #: the channel is bus-off (`Emulator.bus_off`): nothing in, nothing out
+    off: bool = False
     #: SYNC received for the coming plant step (multi-channel lockstep, CiA 402)
     synced: bool = False
     #: nodes whose SYNC transmission waits for that step
@@ -1673,7 +1780,8 @@ class Emulator:
     `EmulatedPlant`), `drives` ({node_id: Cia402Drive or AkMitMotor}, for inspection),
     `sensors` ({node_id: SensorNode}), `motor_configs`, `stats`, `powered`, `alive`,
     `error`. Methods (thread-safe): `set_human`, `inject_emcy`, `power_cut`,
-    `power_restore`, `stop`, `paused` (a context holding the thread)."""
+    `power_restore`, `supply_cut`, `supply_restore`, `bus_off`, `bus_restore`, `stop`,
+    `paused` (a context holding the thread)."""
 
     def __init__(self, robot: str | Robot, protocol: str, channel: str | Sequence[str],
                  node_ids: Sequence[int] | None = None, *, seed: int = 0,
@@ -1749,6 +1857,9 @@ class Emulator:
             port.sensors.append(node)
             self._sensor_nodes.append(node)
         self._drive_ports = [p for p in self._ports if p.drives]
+        #: the drive channels a lockstep step waits for (those not bus-off), their drives
+        self._stepping = list(self._drive_ports)
+        self._stepping_drives = list(self._drives)
         self.drives: dict[int, Any] = {d.node_id: d for d in self._drives}
         self.sensors: dict[int, SensorNode] = {s.node_id: s for s in self._sensor_nodes}
 
@@ -1790,6 +1901,82 @@ class Emulator:
         with self._lock:
             self.powered = True
 
+    def _nodes(self, node_ids: Sequence[int] | None, what: str) -> list[Any]:
+        if node_ids is None:
+            return list(self._drives)
+        ids = [int(i) for i in node_ids]
+        unknown = [i for i in ids if i not in self.drives]
+        if unknown or not ids:
+            raise ValueError(f"{what}: no drive with node id {unknown or '(none given)'}; "
+                             f"the drives are {', '.join(map(str, self.drives))}")
+        return [self.drives[i] for i in ids]
+
+    def supply_cut(self, node_ids: Sequence[int] | None = None) -> None:
+        """The supply of drives `node_ids` (default: every drive) is cut: they go dark
+        (see the module docstring)."""
+        nodes = self._nodes(node_ids, "supply_cut")
+        with self._lock:
+            for d in nodes:
+                d.supply_cut()
+
+    def supply_restore(self, node_ids: Sequence[int] | None = None) -> None:
+        """The supply returns: the drives boot as from power-on (module docstring)."""
+        nodes = self._nodes(node_ids, "supply_restore")
+        with self._lock:
+            for d in nodes:
+                d.supply_restore()
+            self.wake_at(time.monotonic())
+
+    def _port_named(self, channel: str, what: str) -> _Port:
+        port = self._port_of.get(channel)
+        if port is None:
+            raise ValueError(f"{what}: no emulated channel {channel!r}; the channels are "
+                             f"{', '.join(self.channels)}")
+        return port
+
+    def bus_off(self, channel: str) -> None:
+        """Channel `channel` goes bus-off (module docstring): the master's side gets one
+        bus-off error frame, then nothing travels either way."""
+        port = self._port_named(channel, "bus_off")
+        with self._lock:
+            if port.off:
+                return
+            with contextlib.suppress(can.CanError):
+                port.bus.send(can.Message(arbitration_id=CAN_ERR_BUSOFF, is_error_frame=True,
+                                          data=bytes(8), is_extended_id=False),
+                              timeout=_SEND_TIMEOUT_S)
+            port.off = True
+            port.synced = False
+            port.deferred = []
+            self._set_stepping()
+            # a step that waited only for this channel goes ahead without it
+            if self._step_first is not None:
+                if self.protocol == "ak_mit":
+                    if self._all_commanded():
+                        self._mit_step()
+                elif self._stepping and all(p.synced for p in self._stepping):
+                    self._sync_step()
+
+    def bus_restore(self, channel: str) -> None:
+        """Channel `channel` carries frames again (its drives stay as they reacted)."""
+        port = self._port_named(channel, "bus_restore")
+        with self._lock:
+            if not port.off:
+                return
+            port.off = False
+            self._set_stepping()
+            for d in port.drives:
+                if isinstance(d, Cia402Drive):
+                    d.bus_recovered()
+
+    def _set_stepping(self) -> None:
+        self._stepping = [p for p in self._drive_ports if not p.off]
+        self._stepping_drives = [d for p in self._stepping for d in p.drives]
+
+    def port_off(self, index: int) -> bool:
+        """Whether channel number `index` is bus-off."""
+        return self._ports[index].off
+
     def stop(self) -> None:
         """Ask the thread to end (`run_emulator` joins it on exit)."""
         self._stop.set()
@@ -1804,9 +1991,13 @@ class Emulator:
 
     # ---------------------------------------------------- used by the nodes
     def send(self, cob_id: int, data: bytes, port: int = 0) -> None:
+        p = self._ports[port]
+        if p.off:
+            self.stats.bus_off_lost += 1
+            return
         msg = can.Message(arbitration_id=cob_id, data=data, is_extended_id=False, check=False)
         try:
-            self._ports[port].bus.send(msg, timeout=_SEND_TIMEOUT_S)
+            p.bus.send(msg, timeout=_SEND_TIMEOUT_S)
         except can.CanOperationError:
             self.stats.tx_dropped += 1
             return
@@ -1903,21 +2094,30 @@ class Emulator:
             return
         self.stats.syncs += 1
         if self.protocol == "ak_mit":  # sensors only: AK channels carry no SYNC
-            if self._step_first is not None:
+            if not self._stepping:  # every motor channel bus-off: the SYNC is the cycle
+                if port is self._clock_port():
+                    self._mit_step()
+                self._transmit(sensor_nodes)
+            elif self._step_first is not None:
                 port.deferred.extend(sensor_nodes)
             else:
                 self._transmit(sensor_nodes)
             return
         for d in drives:
             d.sync_apply()
-        if not drives and not any(p.synced for p in self._drive_ports):
+        if not self._stepping:  # every drive channel bus-off: the SYNC is the cycle
+            if port is self._clock_port():
+                self._step()
+            self._transmit(sensor_nodes)
+            return
+        if not drives and not any(p.synced for p in self._stepping):
             self._transmit(sensor_nodes)
             return
         port.deferred.extend(drives)
         port.deferred.extend(sensor_nodes)
         if drives:
             port.synced = True
-        if all(p.synced for p in self._drive_ports):
+        if all(p.synced for p in self._stepping):
             self._sync_step()
         elif self._step_first is None:
             self._step_first = time.monotonic()
@@ -1960,8 +2160,17 @@ class Emulator:
         if self._step_first is None:
             self._step_first = now
             self.wake_at(now + STEP_TIMEOUT_S)
-        if all(m.commanded for m in self._drives):
+        if self._all_commanded():
             self._mit_step()
+
+    def _clock_port(self) -> _Port | None:
+        """With every drive channel bus-off, the channel whose SYNC steps the plant: the
+        first sensor channel still carrying frames (one step per master cycle)."""
+        return next((p for p in self._ports if p.sensors and not p.off), None)
+
+    def _all_commanded(self) -> bool:
+        """Every AK motor on a channel that is not bus-off has its command."""
+        return all(m.commanded for m in self._stepping_drives)
 
     def _mit_step(self) -> None:
         self._step()
@@ -2027,6 +2236,8 @@ class Emulator:
         port = self._port_of.get(msg.channel) if len(self._ports) > 1 else self._ports[0]
         if port is None:
             stats.bad("unknown channel")
+        elif port.off:
+            stats.bus_off_lost += 1
         elif msg.is_error_frame:
             stats.bad("error frame")
         elif msg.is_remote_frame:

@@ -123,7 +123,9 @@ stops on it), carrying `status` (the stop it calls for: `Status.PROTECTIVE_STOP`
 `Status.FAULT`), `detail` (the number that makes it precise), `bus`, `node_id`, `code`:
 
 - feedback older than `feedback_timeout_periods` servo periods (hardware), or not there
-  after the wait (lockstep): protective stop, naming the node and the age;
+  after the wait (lockstep): protective stop, naming every silent node (the oldest
+  first, then those of the other buses) and the age, and when every drive of a bus with
+  several is silent, that they lost their supply (power cut) or the bus is disconnected;
 - an EMCY (code ≠ 0x0000): fault, `code` and `detail` = the EMCY code;
 - a statusword with bit 4 (voltage enabled) clear: "motor power cut (hard-wired
   emergency stop?)", protective stop; an AK bus whose motors all fall silent at once
@@ -313,10 +315,12 @@ class _Drive:
 
 
 def _pm(d: _Drive, tau_nm: float) -> int:
-    """Target torque [‰] for joint torque `tau_nm`, clamped to the joint's limit."""
-    pm = round(tau_nm * d.pm_per_nm)
+    """Target torque [‰] for joint torque `tau_nm` (finite), clamped to the joint's limit
+    before rounding (a huge finite torque × ‰ per N·m overflows to inf, which `round`
+    refuses)."""
+    pm = tau_nm * d.pm_per_nm
     lim = d.pm_max
-    return lim if pm > lim else (-lim if pm < -lim else pm)
+    return lim if pm > lim else (-lim if pm < -lim else round(pm))
 
 
 @dataclass(eq=False)
@@ -1203,23 +1207,33 @@ class CanBackend(Backend):
                         status=Status.FAULT, detail=sw, bus=b.name, node_id=d.joint.node_id,
                         reason=Reason.DRIVE_STATE))
                     return
-        for b in self.buses:
-            self._check_ages(b)
-            if self._fault is not None:
-                return
+        # every bus's silent nodes are named in the one stop: a supply cut silences the
+        # drives of every bus at once
+        lost = [x for b in self.buses if (x := self._check_ages(b)) is not None]
+        if lost:
+            err, _ = lost[0]
+            if len(lost) > 1:
+                also = "; ".join(f"bus {e.bus!r}: {label}" for e, label in lost[1:])
+                err = CanBackendError(f"{err}; also silent on {also}", status=err.status,
+                                      detail=err.detail, bus=err.bus, node_id=err.node_id)
+            self._latch(err)
 
-    def _check_ages(self, b: _Bus) -> None:
+    def _check_ages(self, b: _Bus) -> tuple[CanBackendError, str] | None:
+        """The feedback-lost stop of bus `b` and the silent nodes it names, if it has
+        one this cycle."""
         sc = b.sync_count
         late = [n for n in (*b.drives, *b.motors, *b.sensors) if n.fb_sync != sc]
         if not late:  # the every-tick case: nothing more to do
-            return
+            return None
         limit = self.timeout_periods
         self.stats["stale_reads"] += 1
         worst = min(late, key=lambda n: n.fb_sync)
         age = sc - worst.fb_sync
         if age < limit and not self.lockstep:
-            return
-        label = worst.label
+            return None
+        # every silent node is named (the worst first): a supply cut or an unplugged
+        # bus silences several at once, which one node's name would hide
+        label = ", ".join(n.label for n in (worst, *(n for n in late if n is not worst)))
         if isinstance(worst, _Sensor):
             nid, what = worst.cfg.node_id, "TPDO"
         else:
@@ -1229,12 +1243,14 @@ class CanBackend(Backend):
                else f"{age} servo periods old ({age * self.period_s * 1e3:.1f} ms; limit "
                     f"{limit})")
         silent_ak = b.motors and sum(isinstance(n, _Motor) for n in late) == len(b.motors)
+        silent_cia = b.drives and sum(isinstance(n, _Drive) for n in late) == len(b.drives)
         hint = ("; every AK motor on the bus is silent: motor power cut (hard-wired "
                 "emergency stop?) or bus disconnected" if silent_ak and len(b.motors) > 1
-                else "")
-        self._latch(CanBackendError(
+                else "; every drive on the bus is silent: drive supply cut (power cut?) "
+                "or bus disconnected" if silent_cia and len(b.drives) > 1 else "")
+        return CanBackendError(
             f"CAN bus {b.name!r}: feedback lost from {label}: last {what} {how}{hint}",
-            status=Status.PROTECTIVE_STOP, detail=float(age), bus=b.name, node_id=nid))
+            status=Status.PROTECTIVE_STOP, detail=float(age), bus=b.name, node_id=nid), label
 
     @staticmethod
     def _joint_of(b: _Bus, node: int) -> str:

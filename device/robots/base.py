@@ -21,6 +21,8 @@ from pathlib import Path
 import numpy as np
 import pinocchio as pin
 
+from device.passivity import passivity_bound_n_per_m
+
 ASSETS = Path(__file__).resolve().parents[2] / "assets" / "robots"
 
 
@@ -190,15 +192,38 @@ class Robot:
         """The patient arm's share of the holding torque [N·m], shape (nv,)."""
         return self.gravity_with_arm(q) - self.gravity(q)
 
+    def passivity_bound_n_per_m(self, q: np.ndarray, period_s: float = 1e-3) -> float:
+        """The largest virtual stiffness [N/m] that stays passive at posture q, along the
+        worst direction: 2·b_min/T from b > K·T/2 (Colgate & Schenkel), with b_min =
+        1/λ_max(J B⁻¹ Jᵀ) the smallest Cartesian damping the joints' viscous friction B
+        gives at the handle (`device.passivity.passivity_bound_n_per_m`, which the servo
+        evaluates every tick on the Jacobian it already has)."""
+        return passivity_bound_n_per_m(self.jacobian(q), 1.0 / self.viscous, period_s)
+
+    def passivity_bound_floor_n_per_m(self, period_s: float = 1e-3) -> float:
+        """A lower bound [N/m] of `passivity_bound_n_per_m` over every posture, from the
+        chain alone: a revolute joint k moves the handle at most as fast as its lever L_k,
+        the summed lengths of the links from joint k to the handle (|J_k(q)| ≤ L_k), and
+        λ_max(J B⁻¹ Jᵀ) ≤ trace = Σ_k |J_k|²/b_k ≤ Σ_k L_k²/b_k, so the bound is at least
+        2/(T·Σ_k L_k²/b_k). 0 (no floor) if the handle hangs on a joint that is not
+        revolute. The servo skips the posture's bound for fields softer than 0.9 × this."""
+        model = self.model
+        lever = float(np.linalg.norm(model.frames[self.handle_id].placement.translation))
+        total = 0.0
+        j = model.frames[self.handle_id].parentJoint
+        while j > 0:
+            joint = model.joints[j]
+            if joint.nv != 1 or not joint.shortname().startswith("JointModelR"):
+                return 0.0
+            total += lever * lever / float(self.viscous[joint.idx_v])
+            lever += float(np.linalg.norm(model.jointPlacements[j].translation))
+            j = model.parents[j]
+        return math.inf if total == 0.0 else 2.0 / (period_s * total)
+
     def passive_stiffness_limit(self, q: np.ndarray, period_s: float = 1e-3) -> float:
-        """0.9 × the largest virtual stiffness [N/m] that stays passive at posture q:
-        b > K·T/2 (Colgate & Schenkel) with b the smallest Cartesian damping the joints'
-        viscous friction gives at the handle, b = λ_min((J B⁻¹ Jᵀ)⁻¹), rounded down to
-        100 N/m."""
-        J = self.jacobian(q)
-        b_c = np.linalg.inv(J @ np.diag(1.0 / self.viscous) @ J.T)
-        b_min = float(np.linalg.eigvalsh(0.5 * (b_c + b_c.T)).min())
-        return math.floor(0.9 * 2.0 * b_min / period_s / 100.0) * 100.0
+        """0.9 × `passivity_bound_n_per_m(q)`, rounded down to 100 N/m: the refusal limit
+        `max_stiffness_n_per_m` at q_home."""
+        return math.floor(0.9 * self.passivity_bound_n_per_m(q, period_s) / 100.0) * 100.0
 
     # --------------------------------------------------------------------- limits
     def within_limits(self, q: np.ndarray, margin: float = 0.0) -> bool:

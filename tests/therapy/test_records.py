@@ -370,7 +370,7 @@ def test_version_3_db_is_migrated_to_4_keeping_its_sessions(tmp_path: Path) -> N
                  "VALUES ('OLD', '2020-01-03', 'rehab3d', 'game')")
     conn.close()
     with Records(path) as r:
-        assert r.schema_version() == SCHEMA_VERSION == 4
+        assert r.schema_version() == SCHEMA_VERSION == len(MIGRATIONS)
         ended, still_open = r.sessions_for("OLD")
         assert ended["ended_at"] == "2020-01-02T01:00" and ended["end_reason"] is None
         assert still_open["ended_at"] is None and still_open["end_reason"] is None
