@@ -27,6 +27,7 @@ import argparse
 import math
 import os
 import sys
+from typing import Any
 
 GAMES = ("shelves", "stove", "eating", "armwash", "eggs")
 ROBOTS = ("rehab3d", "exo5", "wrex5")
@@ -156,6 +157,17 @@ def stop_lines(out: dict, force_limit_n: float) -> list[str]:
         if e["type"] in ("device_stop", "timeout", "ended"):
             lines.append(f"  ended at {e['t']} s: {e['detail']}")
     return lines
+
+
+def _not_there(path: Any, kind: str) -> str | None:
+    """None when `path` is an existing `kind` ("dir" or "file"); otherwise why not, in
+    words: "" when it is simply not there, or the OS's reason when it cannot even be
+    asked (a name longer than the file system allows: ENAMETOOLONG)."""
+    try:
+        ok = path.is_dir() if kind == "dir" else path.is_file()
+    except OSError as exc:
+        return exc.strerror or str(exc)
+    return None if ok else ""
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -312,13 +324,15 @@ def report_main(argv: list[str]) -> int:
     from therapy.records import default_db_path
 
     db = Path(args.db) if args.db else default_db_path()
-    if not db.is_file():
-        p.error(f"--db {db}: no records database there")
+    why = _not_there(db, "file")
+    if why is not None:
+        p.error(f"--db {db}: {why or 'no records database there'}")
     out = Path(args.out)
     if out.suffix.lower() not in (".pdf", ".png"):
         p.error(f"--out {out}: the report must be a .pdf or a .png file")
-    if not out.parent.is_dir():
-        p.error(f"--out {out}: directory {out.parent} does not exist")
+    why = _not_there(out.parent, "dir")
+    if why is not None:
+        p.error(f"--out {out}: {why or f'directory {out.parent} does not exist'}")
     from therapy.reports import build_report
 
     try:
@@ -354,8 +368,9 @@ def calibrate_main(argv: list[str]) -> int:
     from therapy.records import default_db_path
 
     db = Path(args.db) if args.db else default_db_path()
-    if args.db and not db.parent.is_dir():
-        p.error(f"--db {db}: directory {db.parent} does not exist")
+    why = _not_there(db.parent, "dir") if args.db else None
+    if why is not None:
+        p.error(f"--db {db}: {why or f'directory {db.parent} does not exist'}")
     import numpy as np
 
     from device.robots import load_robot
@@ -439,6 +454,11 @@ def check_config_main(argv: list[str]) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
+    # a file name from a non-UTF-8 command line (surrogate escapes) is printed, escaped,
+    # never a UnicodeEncodeError after the work is done
+    for stream in (sys.stdout, sys.stderr):
+        if hasattr(stream, "reconfigure"):
+            stream.reconfigure(errors="backslashreplace")
     if argv and argv[0] == "check-config":
         return check_config_main(argv[1:])
     if argv and argv[0] == "report":
@@ -459,8 +479,10 @@ def main(argv: list[str] | None = None) -> int:
     if args.db:
         from pathlib import Path
 
-        if not Path(args.db).parent.is_dir():
-            parser.error(f"--db {args.db}: directory {Path(args.db).parent} does not exist")
+        why = _not_there(Path(args.db).parent, "dir")
+        if why is not None:
+            parser.error(f"--db {args.db}: "
+                         f"{why or f'directory {Path(args.db).parent} does not exist'}")
     if args.record_as is not None and not args.db:
         parser.error("--record-as needs --db PATH")
     if args.inject is not None:

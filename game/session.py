@@ -213,10 +213,13 @@ def fit_task_to_robot(task: Task, joint_names: list[str]) -> Task:
 def check_json_path(path: str | Path) -> Path:
     """Fail now, before a session runs, if `path` cannot be written."""
     p = Path(path)
-    if p.exists() and p.is_dir():
-        raise ValueError(f"--json {p}: is a directory; give a file path")
-    if not p.parent.exists() or not p.parent.is_dir():
-        raise ValueError(f"--json {p}: directory {p.parent} does not exist")
+    try:
+        if p.exists() and p.is_dir():
+            raise ValueError(f"--json {p}: is a directory; give a file path")
+        if not p.parent.exists() or not p.parent.is_dir():
+            raise ValueError(f"--json {p}: directory {p.parent} does not exist")
+    except OSError as exc:  # e.g. a name longer than the file system allows
+        raise ValueError(f"--json {p}: {exc.strerror or exc}") from None
     try:
         existed = p.exists()
         with open(p, "a"):
