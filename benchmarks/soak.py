@@ -64,10 +64,12 @@ these bounds:
   what a leak may cost in a clinic day: `GAME_RSS_DAY_B` (100 MB) over `CLINIC_DAY_S` (8 h
   of the window open) is 3.5 kB/s — a window that grows by more than half its own size
   (≈ 170 MB) in a day is leaking. The jitter term is what the allocator and the caches
-  move RSS without a leak: `RSS_JITTER_B` = 4 MB, seven times the largest growth fitted
-  over the second minute of five 2-minute runs on 2026-12-17 (0.20–0.56 MB; the README
-  has the figures). A 2-minute run thus fails a leak of ≳ 65 kB/s (1.9 GB a day); a
-  60-minute run one of ≳ 4.6 kB/s.
+  move RSS without a leak: `RSS_JITTER_B` = 4 MB, 2.7 times the largest growth fitted
+  over the second minute of seven 2-minute runs on 2026-12-17 (0.20–1.48 MB, most of it
+  the first play of each task × assist pair; the README has the figures). A 2-minute run
+  thus fails a leak of ≳ 65 kB/s (1.9 GB a day; an injected 190 kB/s failed it, an
+  injected one descriptor per task failed the descriptor check); a 60-minute run one of
+  ≳ 4.6 kB/s.
 - Servo RSS, per process: the pooled slope over each servo's samples after its first
   `SERVO_WARMUP_S` (one intercept per process: each is a fresh process; every process
   measured steps once by ≈ 0.25 MB 6–12 s after its start, then stays flat), times its

@@ -111,7 +111,7 @@ def test_two_minute_soak_holds_its_bounds(soak_process):
     assert rec["sessions"] == rec["sessions_ended"] == r["sessions_played"]
     assert rec["integrity"] == "ok" and rec["files"]["end"]["wal_b"] == 0
 
-    # every stop explained by the machine's load (or the therapist's reset after one)
+    # every stop explained by a stall of the machine (events that kept it running: notices)
     assert all(s["explained_by"] for s in r["stops"]), r["stops"]
 
     # growth, recomputed here from the samples with numpy's own fit
