@@ -305,14 +305,17 @@ def test_a_passive_plan_item_runs_seed_000s_passive_mode_and_is_recorded(app):
 
 
 def test_a_foreign_database_is_refused_before_the_window_and_left_untouched(tmp_path):
+    """The window does not open such a file: it names the problem (the refusal screen,
+    tests/game/test_window_refusal.py) and leaves the file as it was."""
     from game.app import App
-    from therapy.records import RecordsError
 
     bad = tmp_path / "records.sqlite3"
     bad.write_bytes(b"not a database at all\n" * 50)
     before = bad.read_bytes()
-    with pytest.raises(RecordsError, match="not an SQLite database"):
-        App(surface=pygame.Surface((800, 600)), sound=False, db_path=bad).start()
+    app = App(surface=pygame.Surface((800, 600)), sound=False, db_path=bad)
+    app.start()
+    assert app.records is None and "not an SQLite database" in app.records_refused
+    app.close()
     assert bad.read_bytes() == before
     assert sorted(p.name for p in tmp_path.iterdir()) == ["records.sqlite3"]
 
