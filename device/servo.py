@@ -384,6 +384,10 @@ class ServoCore:
         lawl, ql = tau.tolist(), q.tolist()
         energy = self.passivity_energy_j
         prev = self._pc_prev
+        if not self._overrun_matters:
+            # a simulated plant advanced one step of dt_s between the two readings, however
+            # late the tick came: that is the time friction had to dissipate in
+            dt_tick = self.dt_s
         if prev is not None and dt_tick > 0.0:
             qp, lp, hp = prev
             if self.local_gains is not None:

@@ -690,6 +690,34 @@ def test_the_observer_credits_the_joints_own_loops_with_their_share(local):
         assert np.diff(drained[1:]) == pytest.approx(per_tick, rel=0.01)
 
 
+@pytest.mark.parametrize("plant_runs", [False, True])
+def test_the_friction_credit_is_for_the_time_the_plant_moved(rehab3d, plant_runs):
+    """On hardware the joints moved Δq over the real time between two readings; a
+    simulated plant moved it in one step of dt_s however late the tick (it waits for the
+    loop): a late tick must not shrink its friction credit ΔqᵀBΔq/T."""
+    robot = rehab3d
+    backend = FixedBackend(robot, robot.q_home)
+    backend.plant_runs_between_ticks = plant_runs
+    core = ServoCore(backend.open())
+    core.set_field(GravityCompensation(), 0.0)
+    t = 0.0
+    for _ in range(300):
+        t += T
+        core.keepalive(t)
+        core.tick(t)
+    core.passivity_energy_j = 0.0
+    dq = np.array([1e-4, -2e-4, 1e-4])
+    backend.sensors.q = robot.q_home + dq
+    late = 5 * T
+    core.keepalive(t + late)
+    core.tick(t + late)
+    g0, g1 = robot.gravity_with_arm(robot.q_home), robot.gravity_with_arm(robot.q_home + dq)
+    gravity_leak = float((0.5 * (g0 + g1) - g0) @ dq)  # gravity compensation's own share
+    period = late if plant_runs else T
+    expected = gravity_leak + float(dq @ (robot.viscous * dq)) / period
+    assert core.passivity_energy_j == pytest.approx(expected, rel=1e-9)
+
+
 def test_the_observer_restarts_with_a_full_tank_after_a_hold(rehab3d):
     robot = rehab3d
     core = ServoCore(FixedBackend(robot, robot.q_home).open())

@@ -87,6 +87,9 @@ def _wall_amplitudes(robot, stiffness, seconds=6.0):
     sim = SimBackend(robot, seed=0)
     sim.coulomb[:] = 0.0
     d = LockstepDriver(sim).open()
+    # the old behaviour, to show the wall itself is unstable above the bound: without the
+    # tick's summed-stiffness scaling and passivity controller (tests/device/test_passivity.py)
+    d.core.passivity_scaling = d.core.passivity_control = False
     x0 = robot.fk(robot.q_home)
     d.set_field(GravityCompensation() + PlaneWall(x0, (0.0, 0.0, 1.0), stiffness, 0.0))
     run(d, 0.5)
