@@ -81,7 +81,8 @@ from device.state import LEVEL_SOFTWARE, HandState, Reason, Status, StopEvent
 C_FIELD_VER, C_REFRESH, C_ESTOP, C_RESET, C_SHUTDOWN, C_HUMAN_SEQ = range(6)
 C_H_TARGET, C_H_HAS_TARGET, C_H_K, C_H_B, C_H_FORCE, C_H_FMAX, C_H_GRIP = 6, 9, 10, 11, 12, 15, 16
 C_FIELD_EPOCH = 17  # the reset counter when the field was sent: only a newer one releases
-C_SIZE = 18
+C_H_PASSIVE_B = 18  # the arm's passive damping [N·s/m] (HumanInput.passive_damping_ns_per_m)
+C_SIZE = 19
 F_SIZE = MAX_FIELDS * SLOT_FLOATS
 # state block
 (S_T, S_TICKS, S_X, S_XD, S_F, S_GRIP, S_GRIP_N, S_STATUS, S_REASON, S_HOLDING, S_GAIN,
@@ -249,7 +250,7 @@ class _CommandReader:
         elif c[C_REFRESH] != seen[C_REFRESH]:
             core.keepalive(t)
         if c[C_HUMAN_SEQ] != seen[C_HUMAN_SEQ]:
-            core.backend.set_human(_human_from(c))
+            core.backend.set_human(unpack_human(c))
         seen[:] = c
         seen[C_FIELD_VER] = field_ver
         return False
@@ -361,12 +362,30 @@ def run_servo_loop(spec: ServoSpec, names: _Names, parent_alive=None,
                 block.close()
 
 
-def _human_from(c: np.ndarray) -> HumanInput:
+def pack_human(c: np.ndarray, human: HumanInput) -> None:
+    """Write every field of `human` into its slots of the control block `c` (pure; the
+    inverse of `unpack_human`, so the servo's simulated hand is the game's)."""
+    if human.target is not None:
+        c[C_H_TARGET:C_H_TARGET + 3] = human.target
+        c[C_H_HAS_TARGET] = 1.0
+    else:
+        c[C_H_HAS_TARGET] = 0.0
+    c[C_H_K] = human.stiffness_n_per_m
+    c[C_H_B] = human.damping_ns_per_m
+    c[C_H_FORCE:C_H_FORCE + 3] = human.force_n
+    c[C_H_FMAX] = human.max_force_n
+    c[C_H_GRIP] = human.grip
+    c[C_H_PASSIVE_B] = human.passive_damping_ns_per_m
+
+
+def unpack_human(c: np.ndarray) -> HumanInput:
+    """The `HumanInput` that `pack_human` wrote into the control block `c`."""
     target = c[C_H_TARGET:C_H_TARGET + 3].copy() if c[C_H_HAS_TARGET] else None
     return HumanInput(target=target, stiffness_n_per_m=float(c[C_H_K]),
                       damping_ns_per_m=float(c[C_H_B]),
                       force_n=c[C_H_FORCE:C_H_FORCE + 3].copy(),
-                      max_force_n=float(c[C_H_FMAX]), grip=float(c[C_H_GRIP]))
+                      max_force_n=float(c[C_H_FMAX]), grip=float(c[C_H_GRIP]),
+                      passive_damping_ns_per_m=float(c[C_H_PASSIVE_B]))
 
 
 def _process_main(spec: ServoSpec, names: _Names) -> None:
@@ -512,18 +531,8 @@ class RealtimeDriver:
         self._send()
 
     def set_human(self, human: HumanInput) -> None:
-        c = self._cbuf
-        if human.target is not None:
-            c[C_H_TARGET:C_H_TARGET + 3] = human.target
-            c[C_H_HAS_TARGET] = 1.0
-        else:
-            c[C_H_HAS_TARGET] = 0.0
-        c[C_H_K] = human.stiffness_n_per_m
-        c[C_H_B] = human.damping_ns_per_m
-        c[C_H_FORCE:C_H_FORCE + 3] = human.force_n
-        c[C_H_FMAX] = human.max_force_n
-        c[C_H_GRIP] = human.grip
-        c[C_HUMAN_SEQ] += 1
+        pack_human(self._cbuf, human)
+        self._cbuf[C_HUMAN_SEQ] += 1
         self._send()
 
     def estop(self) -> None:

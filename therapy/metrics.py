@@ -125,6 +125,9 @@ def ldlj(speed: np.ndarray, fs: float) -> float:
     duration = len(v) * dt
     jerk = np.diff(v, 2) / (dt * dt)
     dj = duration ** 3 / float(np.max(np.abs(v))) ** 2 * float(np.sum(jerk * jerk)) * dt
+    if not dj > 0.0:
+        raise ValueError("speed has no jerk (a constant or linear profile: no movement "
+                         "to measure): LDLJ is undefined")
     return float(-math.log(dj))
 
 

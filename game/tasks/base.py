@@ -303,8 +303,14 @@ class Task(ABC):
         smooth = (math.nan, math.nan, 0)
         if len(s) >= 3 and float(np.max(s[:, 4])) > 1e-4:
             fs = 1.0 / FRAME_S
-            smooth = (metrics.sparc(s[:, 4], fs), metrics.ldlj(s[:, 4], fs),
-                      metrics.velocity_peaks(s[:, 4]))
+            try:
+                smooth = (metrics.sparc(s[:, 4], fs), metrics.ldlj(s[:, 4], fs),
+                          metrics.velocity_peaks(s[:, 4]))
+            except ValueError:
+                # no movement the measures are defined for (a hand that read the same
+                # speed all trial long: a device stopped with its last reading): left
+                # undefined, as for a hand that never moved
+                smooth = (math.nan, math.nan, 0)
         result = TrialResult(len(self.trials) + 1, bool(success), t0, self.t - t0, mt, plr,
                              peak, outcome, points if success else 0, dict(extra or {}),
                              *smooth)

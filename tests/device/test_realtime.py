@@ -8,6 +8,7 @@ import subprocess
 import sys
 import textwrap
 import time
+from dataclasses import fields
 from pathlib import Path
 
 import numpy as np
@@ -17,13 +18,16 @@ from device.backend import HumanInput
 from device.fields import GravityCompensation, Spring
 from device.realtime import (
     C_FIELD_VER,
+    C_SIZE,
     F_SIZE,
     S_HOLDING,
     S_REASON,
     S_STATUS,
     RealtimeDriver,
     ServoSpec,
+    pack_human,
     state_size,
+    unpack_human,
 )
 from device.shm import SeqlockBlock
 from device.state import Reason, Status
@@ -49,6 +53,23 @@ def rt(request):
     d.open()
     yield d
     d.close()
+
+
+def test_every_field_of_the_hand_reaches_the_servo():
+    """The window's virtual patient is the headless one: each HumanInput field survives
+    the control block (the arm's passive damping once did not, and a moderate patient
+    without its 14 N·s/m moved the handle past the 1.5 m/s speed limit after a stall)."""
+    human = HumanInput(target=np.array([0.11, -0.22, 0.33]), stiffness_n_per_m=200.0,
+                       damping_ns_per_m=3.5, force_n=np.array([1.0, -2.0, 4.0]),
+                       max_force_n=18.0, grip=0.25, passive_damping_ns_per_m=14.0)
+    c = np.zeros(C_SIZE)
+    pack_human(c, human)
+    back = unpack_human(c)
+    for f in fields(HumanInput):
+        sent, got = getattr(human, f.name), getattr(back, f.name)
+        assert np.array_equal(np.asarray(sent), np.asarray(got)), f.name
+    pack_human(c, HumanInput(force_n=np.zeros(3)))
+    assert unpack_human(c).target is None
 
 
 def test_servo_runs_at_1_khz_and_renders_a_spring(rt):

@@ -72,6 +72,10 @@ def test_two_submovements_are_less_smooth_and_counted() -> None:
         metrics.sparc(np.zeros(50), 100.0)
     with pytest.raises(ValueError, match="positive sampling rate"):
         metrics.ldlj(one, 0.0)
+    # no jerk at all: −ln(0) has no value, and says so instead of a math domain error
+    for flat in (np.full(50, 0.15), np.arange(1.0, 51.0) / 64.0):  # exact in binary
+        with pytest.raises(ValueError, match="no jerk"):
+            metrics.ldlj(flat, 100.0)
 
 
 def test_workspace_volume_of_known_shapes() -> None:

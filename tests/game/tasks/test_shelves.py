@@ -3,6 +3,8 @@ a release over the basket scores, a release elsewhere drops the item under gravi
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 
@@ -89,6 +91,22 @@ def test_trial_time_limit_and_session_end(task: ShelvesTask) -> None:
     assert events[-1].kind == "end"
     assert task.trials[-1].outcome == "session time up"
     assert task.update(FRAME_S, hand(task.t, centre)) == []  # nothing after the end
+
+
+def test_a_hand_frozen_at_its_last_speed_ends_its_trial_with_undefined_smoothness(
+        task: ShelvesTask) -> None:
+    """A device stopped with its last reading (the emulated bus lost its feedback once)
+    reports one speed all trial long: no movement the smoothness measures are defined for.
+    The trial still ends, with SPARC and LDLJ undefined (NaN), as for a hand at rest."""
+    centre = task.workspace.centre
+    frozen = np.array([0.15, 0.0, 0.0])
+    n = int(round(task.trial_limit_s / FRAME_S)) + 2
+    for _ in range(n):
+        task.update(FRAME_S, hand(task.t, centre, 0.0, velocity=frozen))
+    trial = task.trials[0]
+    assert trial.outcome == "trial time limit"
+    assert math.isnan(trial.sparc) and math.isnan(trial.ldlj) and trial.velocity_peaks == 0
+    assert trial.peak_speed_mps == pytest.approx(0.15)
 
 
 def test_levels_widen_layout_and_validate() -> None:
