@@ -215,6 +215,12 @@ VELOCITY_EVERY = 10
 STATE_GRACE_S = 0.100
 BRINGUP_TIMEOUT_S = 2.0
 LOCKSTEP_MIN_WAIT_S = 0.2
+#: how long the master waits for an SDO answer [s] (one request, no retry): a real
+#: drive answers within milliseconds, and 0.3 s is canopen's own default; the emulated
+#: drives answer from a thread that shares the process's CPU, which a loaded machine can
+#: keep off it longer than that (a bring-up refused as "no SDO answer" under load)
+SDO_TIMEOUT_S = 0.3
+LOCKSTEP_SDO_TIMEOUT_S = 1.0
 HARDWARE_WAIT_PERIODS = 0.5
 #: a drive velocity above this many times the joint's speed limit is not a reading
 VELOCITY_IMPLAUSIBLE = 100.0
@@ -676,6 +682,8 @@ class CanBackend(Backend):
         try:
             for d in b.drives:
                 d.node = canopen.BaseNode402(d.joint.node_id, d.eds)
+                d.node.sdo.RESPONSE_TIMEOUT = (LOCKSTEP_SDO_TIMEOUT_S if self.lockstep
+                                               else SDO_TIMEOUT_S)
                 net.add_node(d.node)
             for d in b.drives:
                 self._configure_drive(b, d, canopen)

@@ -32,6 +32,7 @@ from device.can.emulator import (
     run_emulator,
 )
 from device.can.master import (
+    LOCKSTEP_SDO_TIMEOUT_S,
     CanBackend,
     CanBackendError,
     default_bus_factory,
@@ -265,7 +266,8 @@ def test_bringup_resets_a_faulted_drive_and_names_a_missing_one(robot):
         t0 = time.perf_counter()
         with pytest.raises(CanBackendError, match=r"node 3 \(theta3\).*no SDO answer"):
             be.open()
-        assert time.perf_counter() - t0 < 5.0
+        # the emulated drives' SDO wait (they answer from a thread that shares the CPU)
+        assert LOCKSTEP_SDO_TIMEOUT_S <= time.perf_counter() - t0 < 5.0
         assert not be.is_open
         be.close()  # harmless
 
