@@ -107,8 +107,11 @@ class StopEvent:
 
     def describe(self) -> str:
         text = self.reason.text
-        if self.reason in (Reason.LIMIT_SWITCH, Reason.HARD_STOP) and np.isfinite(self.detail):
-            text += f" (joint {int(self.detail) + 1})"
+        if self.reason in (Reason.LIMIT_SWITCH, Reason.HARD_STOP, Reason.POSITION_IMPLAUSIBLE
+                           ) and np.isfinite(self.detail):
+            text += f" (joint {int(self.detail) + 1})"  # the detail is the joint's index
+        elif self.reason is Reason.DRIVE_FAULT and np.isfinite(self.detail):
+            text += f" (0x{int(self.detail):04X})"  # the EMCY error code, as drives list it
         elif np.isfinite(self.detail):
             text += f" ({self.detail:.3g})"
         return f"t={self.t:.3f}s level {self.level}: {text} -> {self.status.label}"

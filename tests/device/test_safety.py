@@ -13,7 +13,7 @@ from device.robots import load_robot
 from device.safety import SafetyConfig
 from device.servo import LockstepDriver
 from device.sim import SimBackend
-from device.state import Reason
+from device.state import Reason, Status, StopEvent
 from tests.device.helpers import run
 
 
@@ -239,6 +239,21 @@ def test_every_stop_is_an_event_with_time_level_and_reason(robot):
     ev = s.events[-1]
     assert ev.t == pytest.approx(d.t - 0.003, abs=1e-9)
     assert "level 4" in ev.describe() and "emergency stop" in ev.describe()
+
+
+def test_a_stop_describes_its_detail_in_the_unit_it_is_in():
+    """A joint is named from 1, an EMCY code in hex as drive manuals list it (8976 was
+    printed as "8.98e+03"), a measured value with three digits."""
+    def text(reason, detail):
+        return StopEvent(1.0, 1, reason, Status.FAULT, detail).describe()
+
+    assert "(joint 2)" in text(Reason.POSITION_IMPLAUSIBLE, 1.0)
+    assert "(joint 3)" in text(Reason.LIMIT_SWITCH, 2.0)
+    assert "(0x2310)" in text(Reason.DRIVE_FAULT, float(0x2310))
+    assert "(0xFF00)" in text(Reason.DRIVE_FAULT, float(0xFF00))
+    assert "(1.62)" in text(Reason.SPEED_LIMIT, 1.6234)
+    assert text(Reason.DRIVE_FAULT, math.nan).endswith("(EMCY; the detail is its code) "
+                                                        "-> fault")
 
 
 def test_a_game_that_resumes_mid_fade_does_not_step_the_force_back(robot):
