@@ -243,7 +243,10 @@ def run_passive(args: argparse.Namespace) -> int:
     try:
         out, _ = run_headless_passive(params, args.robot, args.patient or "healthy",
                                       args.seed, args.json, device=args.device,
-                                      inject=args.inject)
+                                      inject=args.inject, db_path=args.db,
+                                      record_as=args.record_as)
+    except db_errors() as exc:
+        return refuse_db(exc, args.db)
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
@@ -261,6 +264,8 @@ def run_passive(args: argparse.Namespace) -> int:
         print_injection(out)
     if args.json:
         print(f"  wrote {args.json}")
+    if args.db:
+        print(f"  recorded as session {out['db_session_id']} in {args.db}")
     return 0
 
 

@@ -6,6 +6,7 @@ passive run that ends in a stop says why."""
 
 from __future__ import annotations
 
+import json
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -28,6 +29,8 @@ COMMANDS = {
     "report": ["report", "--patient", PID, "--out", "{out}/report.png", "--db", "{db}"],
     "export": ["export", "--out", "{out}/trials.csv", "--db", "{db}"],
     "calibrate": ["calibrate", "--patient", "healthy", "--db", "{db}"],
+    "passive": ["--headless", "--mode", "passive", "--period", "8", "--size", "0.1",
+                "--db", "{db}"],
     # without a display, the window's command line plays a headless session
     "window": ["--db", "{db}"],
 }
@@ -106,6 +109,33 @@ def test_a_bad_argument_names_its_flag_and_what_is_valid(tmp_path, capsys, argv,
     assert f"argument {flag}:" in err and valid in err, err
     assert "non-negative" not in err  # numpy's words, not the program's
     assert list(tmp_path.iterdir()) == []  # nothing recorded
+
+
+def test_a_passive_run_is_recorded_in_its_db_as_the_window_records_one(tmp_path,
+                                                                      capsys) -> None:
+    """`--mode passive --db` records the run (it was silently not recorded): a "passive"
+    session of the --record-as patient, its parameters, its events and the window's
+    "passive_result" event with the completion time the JSON reports; an injected
+    fault's stop ends its session "interrupted"."""
+    from therapy.records import Records
+
+    db, out = tmp_path / "r.sqlite3", tmp_path / "p.json"
+    argv = ["--headless", "--mode", "passive", "--period", "8", "--size", "0.1",
+            "--db", str(db), "--record-as", "P-7", "--json", str(out)]
+    assert main.main(argv) == 0
+    assert "recorded as session 1 in" in capsys.readouterr().out
+    assert main.main(argv[:-2] + ["--inject", "nan-sensor@2.6"]) == 0
+    result = json.loads(out.read_text())
+    with Records(db) as rec:
+        (first, second) = rec.sessions_for("P-7")
+        assert (first["mode"], first["end_reason"]) == ("passive", "completed")
+        assert second["end_reason"] == "interrupted"
+        assert first["params"]["period_s"] == 8.0 and first["params"]["size_m"] == 0.1
+        assert second["params"]["inject"] == "nan-sensor@2.6"
+        done = [e for e in rec.events_for(first["id"]) if e["type"] == "passive_result"]
+        assert len(done) == 1 and done[0]["detail"] == "completed"
+        assert done[0]["completion_time_s"] == pytest.approx(result["completion_time_s"])
+    assert result["db_session_id"] == 1
 
 
 def test_a_passive_run_that_ends_in_a_stop_says_why(capsys) -> None:

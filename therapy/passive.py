@@ -526,7 +526,8 @@ def passive_backend(robot: Any, seed: int, device: str = "sim") -> Any:
 def run_headless_passive(params: PassiveParams, robot: str = "rehab3d",
                          patient: str = "healthy", seed: int = 0,
                          json_path: Any = None, device: str = "sim",
-                         inject: Any = None,
+                         inject: Any = None, db_path: Any = None,
+                         record_as: str | None = None,
                          ) -> tuple[dict[str, Any], PassiveResult]:
     """The headless passive contract: parse the patient SPEC, check the request, run it on
     the simulated robot (or `device="can-emu"`: over the emulated CAN bus) in lockstep,
@@ -539,18 +540,18 @@ def run_headless_passive(params: PassiveParams, robot: str = "rehab3d",
     it fired) and `stop` (the stop it ended in, ms after the injection) in servo time
     [s], as `--inject` counts it, and an "injected" event in exercise time, as the
     run's other events. A fault after the run's nominal end (approach + path) is refused
-    before any motion."""
+    before any motion.
+
+    `db_path`: record the run in that records database (`therapy.records.Records`, which
+    refuses a file it cannot use before anything moves) as a "passive" session of
+    `record_as` (default "virtual-<preset>"), with the run's events and a
+    "passive_result" event as the window records a passive plan item; the session ends
+    "completed", or "interrupted" when an injected fault's stop ended it. The JSON then
+    has `db_session_id`."""
     import json as _json
 
-    from device.faults import (
-        LockstepInjector,
-        as_faults,
-        check_supported,
-        injected_report,
-        stop_report,
-    )
+    from device.faults import as_faults, check_supported
     from device.robots import load_robot
-    from device.servo import LockstepDriver
     from therapy.impairments import parse_patient_spec
 
     spec = parse_patient_spec(patient)
@@ -562,6 +563,34 @@ def run_headless_passive(params: PassiveParams, robot: str = "rehab3d",
     except ValueError as exc:
         raise ValueError(f"--inject {exc}") from None
     make_plan(params, rob, SafetyConfig())  # refuse before anything is built or moves
+    records = None
+    if db_path is not None:  # refused here, before the device is built, when unusable
+        from therapy.records import Records
+
+        records = Records(db_path)
+    try:
+        out, result = _run_passive(params, rob, robot, spec, seed, device, faults,
+                                   records, record_as)
+    finally:
+        if records is not None:
+            records.close()
+    if json_path is not None:
+        from pathlib import Path
+
+        Path(json_path).write_text(_json.dumps(out, indent=1))
+    return out, result
+
+
+def _run_passive(params: PassiveParams, rob: Any, robot: str, spec: Any, seed: int,
+                 device: str, faults: Any, records: Any, record_as: str | None,
+                 ) -> tuple[dict[str, Any], PassiveResult]:
+    """`run_headless_passive`'s run itself, recorded in `records` when given."""
+    import dataclasses
+
+    from device.faults import LockstepInjector, injected_report, stop_report
+    from device.servo import LockstepDriver
+
+    sid = None
     backend = passive_backend(rob, seed, device)
     vp = passive_patient(spec, rob, seed, backend.grip_full_scale_n)
     lockstep = LockstepDriver(backend)
@@ -574,7 +603,18 @@ def run_headless_passive(params: PassiveParams, robot: str = "rehab3d",
             raise ValueError(f"--inject {','.join(late)}: at or after the passive run's "
                              f"nominal end ({end_s:g} s of device time: the approach to "
                              f"the start and the path); inject before it")
-        result = run.run()
+        if records is not None:  # the request is whole: from here on it is recorded
+            pid = record_as or f"virtual-{spec.name}"
+            records.ensure_patient(pid)
+            sid = records.start_session(pid, robot, "passive", {
+                **dataclasses.asdict(params), "seed": seed, "patient": str(spec),
+                "device": device, "inject": ",".join(f.token() for f in faults) or None})
+        try:
+            result = run.run()
+        except BaseException:
+            if sid is not None:  # a run that broke off is not left open
+                records.end_session(sid, reason="interrupted")
+            raise
     if injector is not None:
         result.events[:0] = [{"t": round(t - run.t_start, 4), "type": "injected",
                               "detail": f"fault injected: {fault.token()}"}
@@ -590,8 +630,13 @@ def run_headless_passive(params: PassiveParams, robot: str = "rehab3d",
         out["inject"] = ",".join(f.token() for f in faults)
         out["injected"] = injected_report(faults, injector.injected)
         out["stop"] = stop_report(run.hand.events, injector.injected)
-    if json_path is not None:
-        from pathlib import Path
-
-        Path(json_path).write_text(_json.dumps(out, indent=1))
+    if records is not None:
+        done = result.completion_time_s
+        records.record_events(sid, [*out["events"], {
+            "t": float(done or 0.0), "type": "passive_result",
+            "detail": "completed" if done is not None else "not completed",
+            "completion_time_s": done, "stops": len(out["stops"])}])
+        stopped = injector is not None and out["stop"] is not None
+        records.end_session(sid, reason="interrupted" if stopped else "completed")
+        out["db_session_id"] = sid
     return out, result
