@@ -655,7 +655,7 @@ class Soak:
                                  f"{hand.reason or 'braked'})")
         elif new and all(x["explained_by"] for x in new):
             self.log(f"device {hand.status} ({hand.reason}) after a "
-                     f"{new[-1]['explained_by']['gap_ms']:.0f} ms stall of the machine: the "
+                     f"{new[-1]['explained_by']['gap_max_ms']:.0f} ms stall of the machine: the "
                      f"therapist {'presses G again' if resuming else 'resumes'}")
             if st.get("g_down"):  # a hold counts once: release and press again
                 self._key(app, pygame.KEYUP, pygame.K_g)

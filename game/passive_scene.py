@@ -22,7 +22,11 @@ refused with that reason, rather than showing a simulated arm), instead of
 ``app.open_driver()``, and steps a `therapy.passive.PassiveRun` on it 16 or 17 ticks per
 60 Hz frame (60 frames = 1000 ticks, as `game.session.TaskSession`): with the same
 parameters, patient and seed the run is tick for tick the headless
-`run_headless_passive`'s. `exit()` closes the device (the robot brakes).
+`run_headless_passive`'s. `exit()` closes the device (the robot brakes). With the app's
+`--inject`, the faults lockstep can make are fired at their servo tick
+(`device.faults.LockstepInjector`, as the headless passive run; overrun and servo-kill
+need the real-time process this scene does not use), and each is an "injected" event
+before the stop it ends in.
 
 Keys (no on-screen buttons: the patient's hand never operates a control): Space (or E)
 is the e-stop (`driver.estop()`; passive mode does
@@ -105,6 +109,7 @@ class PassiveScene(Scene):
     name = "passive"
 
     def enter(self, payload: dict[str, Any]) -> None:
+        from device.faults import REALTIME_KINDS, LockstepInjector
         from device.robots import load_robot
         from device.safety import SafetyConfig
         from device.servo import LockstepDriver
@@ -141,6 +146,9 @@ class PassiveScene(Scene):
             vp = (None if spec is None else
                   passive_patient(spec, robot, app.seed, backend.grip_full_scale_n))
             self.driver = LockstepDriver(backend).open()
+            faults = [f for f in app.inject if f.kind not in REALTIME_KINDS]
+            if faults:  # --inject: fired at their tick, as in a headless passive run
+                self.driver = LockstepInjector(self.driver, faults, app.device)
             self.run = PassiveRun(self.params, self.driver, vp)
             self.approach_trail.append(np.array(self.run.hand.position))
         self.device = None if self.run is None else self.run.hand
@@ -202,10 +210,14 @@ class PassiveScene(Scene):
                 self._summary_ended_early = not self.run.done
                 self.run.end("ended by the therapist")
                 result["passive"] = self.run.result().to_dict()
-                events = [{"t": round(ev.t, 4), "type": "protective_stop"
-                           if ev.status.label == "protective_stop" else ev.status.label,
-                           "level": ev.level, "reason": ev.reason.text,
-                           "detail": ev.describe()} for ev in self.run.hand.events]
+                events = [{"t": round(t, 4), "type": "injected", "kind": f.kind,
+                           "arg": f.arg, "detail": f"fault injected: {f.token()}"}
+                          for f, t in getattr(self.driver, "injected", ())]
+                events += [{"t": round(ev.t, 4), "type": "protective_stop"
+                            if ev.status.label == "protective_stop" else ev.status.label,
+                            "level": ev.level, "reason": ev.reason.text,
+                            "detail": ev.describe()} for ev in self.run.hand.events]
+                events.sort(key=lambda e: e["t"])  # stable: an injection before its stop
             if self.error is not None:
                 result["error"] = self.error
             self._summary = {**self.payload, "result": result, "events": events,

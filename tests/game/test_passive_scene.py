@@ -90,6 +90,28 @@ def test_a_short_line_completes_like_the_headless_run(app: App) -> None:
     assert scene.driver.t == pytest.approx(res.sim_time_s, abs=1e-9)
 
 
+def test_an_injected_fault_ends_the_exercise_in_its_stop_as_headless(app: App) -> None:
+    """`--inject nan-sensor@2.6` in the window's passive exercise (it was ignored there):
+    the device stops on the tick of the injection, as the headless passive run, and the
+    results get an "injected" event before the stop."""
+    from device.faults import parse_inject
+    from device.state import Reason
+
+    headless, _ = run_headless_passive(PassiveParams(**LINE), "rehab3d", "healthy", seed=0,
+                                       inject="nan-sensor@2.6")
+    app.inject = parse_inject("nan-sensor@2.6")
+    scene = enter(app, {**LINE, "patient": "healthy"})
+    run_to_end(app, scene)
+    assert scene.run.done and scene.run.end_reason != "complete"
+    assert scene.run.hand.events[-1].reason is Reason.SENSOR_NONFINITE
+    assert scene.run.hand.events[-1].t == pytest.approx(2.6, abs=1e-9)
+    assert headless["stop"]["after_injection_ms"] == 0
+    events = scene.summary()["events"]
+    kinds = [e["type"] for e in events]
+    assert kinds.index("injected") < kinds.index("protective_stop")
+    assert events[kinds.index("injected")]["t"] == pytest.approx(2.6, abs=1e-9)
+
+
 def test_params_object_and_no_patient(app: App) -> None:
     scene = enter(app, {"passive_params": PassiveParams(**LINE), "patient": "mouse"})
     assert scene.params == PassiveParams(**LINE) and scene.run.patient is None
