@@ -12,6 +12,7 @@ Pure maths; nothing here draws.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -85,13 +86,15 @@ class ScreenView:
     scene_size_m: tuple[float, float]
     rect: tuple[int, int, int, int]  # x, y, width, height [px]
 
-    @property
+    # scale and origin are cached: a frame maps ~300 points (arm washing), and the
+    # view is frozen, so they cannot change after construction.
+    @cached_property
     def scale(self) -> float:
         """Pixels per scene metre."""
         w, h = self.scene_size_m
         return min(self.rect[2] / w, self.rect[3] / h)
 
-    @property
+    @cached_property
     def origin(self) -> tuple[float, float]:
         """Pixel position of scene (0, 0), the bottom-left corner."""
         w, h = self.scene_size_m
@@ -101,6 +104,7 @@ class ScreenView:
         return x0, y0
 
     def px(self, sx: float, sy: float) -> tuple[int, int]:
+        """Pixel of the scene point (sx, sy) [m]."""
         x0, y0 = self.origin
         s = self.scale
         return int(round(x0 + sx * s)), int(round(y0 - sy * s))

@@ -137,41 +137,52 @@ def _hand(surface: pygame.Surface, view: ScreenView, task: Any) -> None:
             pygame.draw.polygon(surface, colour, palm)
 
 
-def _cells(surface: pygame.Surface, view: ScreenView, task: Any) -> None:
-    """Each skin cell, washed (clean, sheen) or not (dull, speckled)."""
+def _cell_shapes(view: ScreenView, task: Any) -> tuple:
+    """The skin cells' pixel shapes, which depend only on the arm and the view: the elbow
+    and shoulder discs (cell index, centre, radius), and per cell its skin polygons, its
+    sheen polygon (None across the elbow) and its three speckles' centres; plus the
+    speckles' radius [px]."""
     n = len(task.washed)
     elbow = task.elbow_s
-    k_elbow = min(n - 1, int(elbow / task.cell_m))
-    x, y = task.point_at(elbow)
-    pygame.draw.circle(surface, SKIN_CLEAN if task.washed[k_elbow] else SKIN_DIRTY,
-                       view.px(x, y), view.length(task.half_width_at(elbow)))
-    x, y = task.point_at(task.length_m)
-    pygame.draw.circle(surface, SKIN_CLEAN if task.washed[-1] else SKIN_DIRTY,
-                       view.px(x, y), view.length(task.half_width_at(task.length_m)))
-    dot = max(1, view.length(0.005))
+    discs = []
+    for k, s in ((min(n - 1, int(elbow / task.cell_m)), elbow), (n - 1, task.length_m)):
+        x, y = task.point_at(s)
+        discs.append((k, view.px(x, y), view.length(task.half_width_at(s))))
+    cells = []
     for k in range(n):
         s0, s1 = task.cell_range(k)
-        washed = task.washed[k]
         parts = ((s0, min(s1, elbow)), (max(s0, elbow), s1)) if s0 < elbow < s1 else ((s0, s1),)
-        for a, b in parts:
-            poly = _band(view, task, a, b)
-            if poly is not None:
-                pygame.draw.polygon(surface, SKIN_CLEAN if washed else SKIN_DIRTY, poly)
-        if washed:
-            sheen = _band(view, task, s0, s1, 0.0, 0.16, 0.45)
-            if sheen is not None and not s0 < elbow < s1:
+        polys = [p for p in (_band(view, task, a, b) for a, b in parts) if p is not None]
+        sheen = None if s0 < elbow < s1 else _band(view, task, s0, s1, 0.0, 0.16, 0.45)
+        speckles = []
+        for j in range(3):  # a few fixed grey speckles
+            q = ((k * 3 + j + 1) * _GOLDEN) % 1.0
+            r = ((k * 7 + j * 3 + 2) * _GOLDEN) % 1.0
+            s = s0 + (0.15 + 0.7 * q) * (s1 - s0)
+            px, py = task.point_at(s)
+            seg = 0 if s <= elbow else 1
+            (ax, ay), (bx, by) = task.arm_scene[seg], task.arm_scene[seg + 1]
+            ux, uy = _unit(ax, ay, bx, by)
+            off = (r - 0.5) * 1.3 * task.half_width_at(s)
+            speckles.append(view.px(px - uy * off, py + ux * off))
+        cells.append((polys, sheen, speckles))
+    return discs, cells, max(1, view.length(0.005))
+
+
+def _cells(surface: pygame.Surface, shapes: tuple, washed: list[bool]) -> None:
+    """Each skin cell, washed (clean, sheen) or not (dull, speckled)."""
+    discs, cells, dot = shapes
+    for k, centre, radius in discs:
+        pygame.draw.circle(surface, SKIN_CLEAN if washed[k] else SKIN_DIRTY, centre, radius)
+    for k, (polys, sheen, speckles) in enumerate(cells):
+        for poly in polys:
+            pygame.draw.polygon(surface, SKIN_CLEAN if washed[k] else SKIN_DIRTY, poly)
+        if washed[k]:
+            if sheen is not None:
                 pygame.draw.polygon(surface, SHEEN, sheen)
-        else:  # a few fixed grey speckles
-            for j in range(3):
-                q = ((k * 3 + j + 1) * _GOLDEN) % 1.0
-                r = ((k * 7 + j * 3 + 2) * _GOLDEN) % 1.0
-                s = s0 + (0.15 + 0.7 * q) * (s1 - s0)
-                px, py = task.point_at(s)
-                seg = 0 if s <= elbow else 1
-                (ax, ay), (bx, by) = task.arm_scene[seg], task.arm_scene[seg + 1]
-                ux, uy = _unit(ax, ay, bx, by)
-                off = (r - 0.5) * 1.3 * task.half_width_at(s)
-                pygame.draw.circle(surface, SPECKLE, view.px(px - uy * off, py + ux * off), dot)
+        else:
+            for c in speckles:
+                pygame.draw.circle(surface, SPECKLE, c, dot)
 
 
 def _progress(surface: pygame.Surface, view: ScreenView, task: Any) -> None:
@@ -255,22 +266,58 @@ def _info(task: Any) -> tuple[str, ...]:
     return (f"Wipe towards the {where}: {washed}", f"Wipe to the {where}: {washed}")
 
 
+#: the layers last drawn, one entry each: the arm's base (key, surface, the cells' pixel
+#: shapes) and the base with the skin cells (key, surface); keyed by everything they draw,
+#: so another arm, window size or washed cell replaces them
+_BASE: list[tuple[tuple, pygame.Surface, tuple]] = []
+_STATIC: list[tuple[tuple, pygame.Surface]] = []
+
+
+def _static_layer(surface: pygame.Surface, view: ScreenView, task: Any) -> pygame.Surface:
+    """The frame's parts that change only when a cell is washed: background, towel, body,
+    arm, hand (the base, drawn once per arm and window size) and the skin cells (redrawn
+    on the base from their cached shapes when a cell's state changes, a few times a
+    stroke). A frame blits it in one go instead of mapping ~300 points."""
+    base_key = (surface.get_size(), surface.get_bitsize(), view.rect,
+                tuple(map(tuple, task.arm_scene)), task.length_m, task.elbow_s, task.cell_m,
+                task.half_width_at(0.0), task.half_width_at(task.length_m))
+    key = (base_key, tuple(task.washed))
+    if _STATIC and _STATIC[0][0] == key:
+        return _STATIC[0][1]
+    x0, y0 = view.px(0.0, task.scene_size_m[1])
+    x1, y1 = view.px(task.scene_size_m[0], 0.0)
+    clip = pygame.Rect(x0, y0, x1 - x0, y1 - y0)
+    if not (_BASE and _BASE[0][0] == base_key):
+        base = pygame.Surface(surface.get_size(), 0, surface)
+        common.scene_frame(base, view, TABLE)
+        base.set_clip(clip)
+        # a towel under the arm, with two calm stripes
+        _arm_shape(base, view, task, TOWEL, 0.06, 1.0)
+        _arm_shape(base, view, task, TOWEL_STRIPE, 0.045, 1.0)
+        _arm_shape(base, view, task, TOWEL, 0.035, 1.0)
+        _body(base, view, task)
+        _arm_shape(base, view, task, OUTLINE, 0.004)
+        _hand(base, view, task)
+        base.set_clip(None)
+        _BASE[:] = [(base_key, base, _cell_shapes(view, task))]
+        _STATIC[:] = [(key, pygame.Surface(surface.get_size(), 0, surface))]
+    layer = _STATIC[0][1]
+    layer.blit(_BASE[0][1], (0, 0))
+    layer.set_clip(clip)
+    _cells(layer, _BASE[0][2], task.washed)
+    layer.set_clip(None)
+    _STATIC[:] = [(key, layer)]
+    return layer
+
+
 def draw(surface: pygame.Surface, task: Any, assets: Any = None) -> None:
     """Render the arm-washing task onto `surface` (any size); reads the task only."""
     view = common.view_for(surface, task)
-    common.scene_frame(surface, view, TABLE)
     x0, y0 = view.px(0.0, task.scene_size_m[1])
     x1, y1 = view.px(task.scene_size_m[0], 0.0)
+    surface.blit(_static_layer(surface, view, task), (0, 0))
     old_clip = surface.get_clip()
     surface.set_clip(pygame.Rect(x0, y0, x1 - x0, y1 - y0))
-    # a towel under the arm, with two calm stripes
-    _arm_shape(surface, view, task, TOWEL, 0.06, 1.0)
-    _arm_shape(surface, view, task, TOWEL_STRIPE, 0.045, 1.0)
-    _arm_shape(surface, view, task, TOWEL, 0.035, 1.0)
-    _body(surface, view, task)
-    _arm_shape(surface, view, task, OUTLINE, 0.004)
-    _hand(surface, view, task)
-    _cells(surface, view, task)
     _progress(surface, view, task)
     _water(surface, view, task)
     common.goal_marker(surface, view, task, 0.05)

@@ -412,6 +412,34 @@ def test_draw_shows_washed_skin_and_does_not_change_the_task(size) -> None:
     assert _count(surface, render.SKIN_CLEAN) > half_clean
 
 
+def test_cached_layers_draw_what_a_fresh_draw_draws() -> None:
+    """The static layers are cached per task, arm, window size and washed cells: frames
+    drawn while switching windows, tasks and washing equal frames drawn from empty caches."""
+    pygame.init()
+
+    def fresh(surface: pygame.Surface, task: ArmWashTask) -> bytes:
+        kept = render._BASE[:], render._STATIC[:]
+        render._BASE.clear()
+        render._STATIC.clear()
+        render.draw(surface, task)
+        render._BASE[:], render._STATIC[:] = kept  # the run's caches stay warm
+        return pygame.image.tobytes(surface, "RGB")
+
+    big, small = pygame.Surface((1280, 720)), pygame.Surface((800, 600))
+    a, b = _task(), _task(level=3)
+    z = _z_pressed(a)
+    _start(a, z)
+    render.draw(big, a)
+    for lo, hi in ((0.0, 0.3), (0.3, 0.6), (0.6, 1.0)):
+        _feed(a, _stroke(a, z, lo, hi))  # washes cells of the task drawn last
+        for surface, task in ((big, a), (small, a), (big, b), (small, b), (big, a)):
+            render.draw(surface, task)
+            cached = pygame.image.tobytes(surface, "RGB")
+            assert cached == fresh(surface, task)
+            render.draw(surface, task)  # from the caches just filled
+            assert pygame.image.tobytes(surface, "RGB") == cached
+
+
 # ------------------------------------------------------------- headless sessions
 @functools.cache
 def _session(robot: str, patient: str, assist: str, duration_s: float = 60.0,
