@@ -497,6 +497,7 @@ class EmulatedPlant(SimBackend):
             self.brake = any(mask)
             self.brake_holding = np.where(np.array(mask), self._holding_full, 0.0)
         self.tau_cmd = np.asarray(tau, dtype=float)
+        self._tau_cmd_l = self.tau_cmd.tolist()
         if all(mask) and self._held_at_rest():
             self.t += self.dt_s
             return

@@ -58,6 +58,7 @@ class SimBackend(Backend):
             self.model.gravity = pin.Motion.Zero()
         self.data = self.model.createData()
         self.handle_id = self.model.getFrameId(robot.spec.handle_frame)
+        self._handle_pose = self.data.oMf[self.handle_id]  # a live reference into data
         q_start = robot.q_home if q0 is None else np.asarray(q0, dtype=float)
         if q_start.shape != (robot.nq,) or not np.all(np.isfinite(q_start)):
             raise ValueError(f"q0 must be a finite vector of {robot.nq} joint angles [rad]")
@@ -83,14 +84,16 @@ class SimBackend(Backend):
         self.force_noise_n = force_noise_n
         self.grip_full_scale_n = grip_full_scale_n
         self.set_human(HumanInput())
-        self._zero3 = np.zeros(3)
-        self.f_human = self._zero3
+        self._zero3 = (0.0, 0.0, 0.0)
+        #: the hand's force on the handle at the start of the last step [N] (3 floats)
+        self.f_human: tuple[float, float, float] | list[float] = self._zero3
         self._inv_eps = 1.0 / coulomb_v_eps
         self._hard_lo = robot.hard_lower.tolist()
         self._hard_hi = robot.hard_upper.tolist()
-        self._noise_buf = np.zeros((0, 3))
+        self._noise_buf: list[list[float]] = []
         self._noise_i = 0
         self.tau_cmd = np.zeros(robot.nv)
+        self._tau_cmd_l = self.tau_cmd.tolist()
         self.fault_feedback = False  # tests set this to emulate a dead encoder link
 
     # --------------------------------------------------------------------- inputs
@@ -126,13 +129,15 @@ class SimBackend(Backend):
             if a < lo or a > hi:
                 hard = (self.q < self.robot.hard_lower) | (self.q > self.robot.hard_upper)
                 break
-        return Sensors(self.q.copy(), self.v.copy(), self.f_human + self._noise(),
+        fh, (n0, n1, n2) = self.f_human, self._noise()
+        return Sensors(self.q.copy(), self.v.copy(),
+                       np.array((fh[0] + n0, fh[1] + n1, fh[2] + n2)),
                        grip, grip * self.grip_full_scale_n, hard)
 
-    def _noise(self) -> np.ndarray:
-        """Force-sensor noise, drawn from the seeded generator 1000 samples at a time."""
+    def _noise(self) -> list[float]:
+        """Force-sensor noise [N], drawn from the seeded generator 1000 samples at a time."""
         if self._noise_i >= len(self._noise_buf):
-            self._noise_buf = self.rng.normal(0.0, self.force_noise_n, (1000, 3))
+            self._noise_buf = self.rng.normal(0.0, self.force_noise_n, (1000, 3)).tolist()
             self._noise_i = 0
         self._noise_i += 1
         return self._noise_buf[self._noise_i - 1]
@@ -142,18 +147,26 @@ class SimBackend(Backend):
             self.brake_anchor = self.q.copy()
         self.brake = bool(brake)
         self.tau_cmd = np.asarray(tau, dtype=float)
+        self._tau_cmd_l = self.tau_cmd.tolist()
         h = self.dt_s / self.substeps
         for _ in range(self.substeps):
             self._substep(h)
         self.t += self.dt_s
 
     # ------------------------------------------------------------------- dynamics
-    def _human_force(self, x: np.ndarray, xd: np.ndarray) -> np.ndarray:
+    # Plain floats inside a step: the vectors are 3 to 5 long, where one numpy call
+    # (~1.5–4 µs on these VMs) costs more than the arithmetic in Python. Products with
+    # the Jacobian and the tanh stay numpy's: its products fuse multiply-adds and its tanh
+    # is its own, so Python's floats would differ in the last bit, and the passivity
+    # observer's and the patient's thresholds turn last bits into 1e-5 rad within a
+    # second (tests/device/test_golden.py holds the trajectories to 1e-9). `np.dot`
+    # gives `@`'s bits for ~1.5 µs less.
+    def _human_force(self, x: list[float], xd: list[float]) -> list[float]:
         """The hand's force [N]: f0 + k·(target − x) − b·ẋ, capped at max_force_n, minus
         the passive damping b_p·ẋ."""
         tx, ty, tz, k, b, f0x, f0y, f0z, f_max, bp = self._human_params
-        x0, x1, x2 = x.tolist()
-        v0, v1, v2 = xd.tolist()
+        x0, x1, x2 = x
+        v0, v1, v2 = xd
         fx = f0x + k * (tx - x0) - b * v0
         fy = f0y + k * (ty - x1) - b * v1
         fz = f0z + k * (tz - x2) - b * v2
@@ -161,39 +174,51 @@ class SimBackend(Backend):
         if mag > f_max:
             s = f_max / mag
             fx, fy, fz = fx * s, fy * s, fz * s
-        return np.array((fx - bp * v0, fy - bp * v1, fz - bp * v2))
+        return [fx - bp * v0, fy - bp * v1, fz - bp * v2]
 
-    def _held_torque(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
+    def _held_torque_l(self, q: np.ndarray, v: np.ndarray, vl: list[float]) -> list[float]:
         """The joint torques [N·m] held over the step: the servo's command, the human hand
         and joint friction at (q, v) (the hand's spring is soft: K·T/2 ≈ 0.1 N·s/m)."""
-        tau = self.tau_cmd
+        tau = self._tau_cmd_l
         if self._human_on:
             J6 = pin.computeFrameJacobian(self.model, self.data, q, self.handle_id,
                                           pin.LOCAL_WORLD_ALIGNED)
             J = J6[:3]
-            self.f_human = self._human_force(self.data.oMf[self.handle_id].translation, J @ v)
-            tau = tau + J.T @ self.f_human
+            f = self._human_force(self._handle_pose.translation.tolist(),
+                                  np.dot(J, v).tolist())
+            self.f_human = f
+            tau = [t + a for t, a in zip(tau, np.dot(J.T, np.array(f)).tolist(), strict=True)]
         elif self.f_human is not self._zero3:
             self.f_human = self._zero3
         if self.friction:
-            tau = tau - self.viscous * v - self.coulomb * np.tanh(v * self._inv_eps)
+            th = np.tanh(v * self._inv_eps).tolist()
+            tau = [t - b * w - c * h for t, w, b, c, h in
+                   zip(tau, vl, self.viscous.tolist(), self.coulomb.tolist(), th, strict=True)]
         return tau
 
-    def _stops_and_brake(self, q: np.ndarray, v: np.ndarray, tau: np.ndarray) -> np.ndarray:
+    def _held_torque(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """`_held_torque_l` as an array [N·m]."""
+        return np.array(self._held_torque_l(q, v, v.tolist()))
+
+    def _stops_and_brake(self, ql: list[float], vl: list[float], tau: list[float]
+                         ) -> list[float]:
         """Add the stiff position-dependent torques [N·m] — hard stops and the brake — at
         (q, v); evaluated at both ends of the step, like gravity inside `aba`."""
-        for a, lo, hi in zip(q.tolist(), self._hard_lo, self._hard_hi, strict=True):
+        for a, lo, hi in zip(ql, self._hard_lo, self._hard_hi, strict=True):
             if a < lo or a > hi:
+                q, v = np.array(ql), np.array(vl)
                 lo_a, hi_a = self.robot.hard_lower, self.robot.hard_upper
                 below = np.minimum(q - lo_a, 0.0)
                 above = np.maximum(q - hi_a, 0.0)
-                tau = tau - self.k_stop * (below + above) \
-                    - self.d_stop * np.where(below < 0, np.minimum(v, 0.0), 0.0) \
-                    - self.d_stop * np.where(above > 0, np.maximum(v, 0.0), 0.0)
+                tau = (np.array(tau) - self.k_stop * (below + above)
+                       - self.d_stop * np.where(below < 0, np.minimum(v, 0.0), 0.0)
+                       - self.d_stop * np.where(above > 0, np.maximum(v, 0.0), 0.0)).tolist()
                 break
         if self.brake:
+            q, v = np.array(ql), np.array(vl)
             hold = -self.k_brake * (q - self.brake_anchor) - self.d_brake * v
-            tau = tau + np.clip(hold, -self.brake_holding, self.brake_holding)
+            tau = (np.array(tau) + np.clip(hold, -self.brake_holding,
+                                           self.brake_holding)).tolist()
         return tau
 
     def _substep(self, h: float) -> None:
@@ -201,13 +226,18 @@ class SimBackend(Backend):
         hold): kick with the acceleration at the start, drift, kick with the one at the
         end. Symplectic for the plant's conservative forces, exact for constant forces."""
         q, v = self.q, self.v
-        held = self._held_torque(q, v)
-        a0 = pin.aba(self.model, self.data, q, v, self._stops_and_brake(q, v, held))
-        v_half = v + (0.5 * h) * a0
-        q1 = q + h * v_half
-        a1 = pin.aba(self.model, self.data, q1, v_half, self._stops_and_brake(q1, v_half, held))
-        self.q = q1
-        self.v = v_half + (0.5 * h) * a1
+        ql, vl = q.tolist(), v.tolist()
+        held = self._held_torque_l(q, v, vl)
+        a0 = pin.aba(self.model, self.data, q, v,
+                     np.array(self._stops_and_brake(ql, vl, held))).tolist()
+        hh = 0.5 * h
+        vh = [b + hh * a for b, a in zip(vl, a0, strict=True)]
+        q1 = [a + h * b for a, b in zip(ql, vh, strict=True)]
+        q1a = np.array(q1)
+        a1 = pin.aba(self.model, self.data, q1a, np.array(vh),
+                     np.array(self._stops_and_brake(q1, vh, held))).tolist()
+        self.q = q1a
+        self.v = np.array([b + hh * a for b, a in zip(vh, a1, strict=True)])
 
     # -------------------------------------------------------------------- helpers
     def energy(self) -> float:
