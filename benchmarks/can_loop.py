@@ -158,7 +158,8 @@ def problems(r: dict[str, Any]) -> list[str]:
                        f"{'positive' if key in POSITIVE_KEYS else 'non-negative'} figure")
     for p in ("p50", "p99"):
         w, t = r.get(f"master_work_us_{p}"), r.get(f"tick_us_{p}")
-        if isinstance(w, (int, float)) and isinstance(t, (int, float)) and w > t:
+        if isinstance(w, (int, float)) and isinstance(t, (int, float)) \
+                and math.isfinite(w) and math.isfinite(t) and w > t:
             out.append(f"master_work_us_{p} {w} exceeds tick_us_{p} {t}")
     return out
 
