@@ -23,8 +23,12 @@ what the emulator does while the master waits shows up in the master's tick. Rep
 - master_work_us_p50 / p99 / max: tick minus wait, the master's own work (its servo
   maths, its sends, its receives of frames that were there), and late_cycles_own_work:
   the ticks whose own work alone exceeded the period, i.e. would have been late had the
-  tick started on its deadline and not waited for the bus; start_lag_us_p50 / p99: how
-  far after its deadline each tick started (sleep overshoot and earlier late ticks);
+  tick started on its deadline and not waited for the bus; master_cpu_us_p50 / p99 /
+  max: the CPU time the master's thread used in the tick (`time.thread_time`), so that
+  own work well above it is time the thread was runnable but not running (the GIL held
+  by the emulator thread, or the VM descheduling it); start_lag_us_p50 / p99: how far
+  after its deadline each tick started (sleep overshoot, and the backlog of earlier late
+  ticks: the grid is absolute, a loop that falls behind never catches up);
 - emulator_busy_us_per_tick: the emulator thread's own busy time (`EmulatorStats.busy_s`)
   per tick;
 - bus_frame_us_p50 / p99 (and bus_send_us_p50, bus_recv_us_p50): the cost of one frame
@@ -128,6 +132,7 @@ def ratio(a: float | None, b: float | None, digits: int = 3) -> float | None:
 
 #: the figures of a run that must be there, finite and positive
 POSITIVE_KEYS = ("tick_us_p50", "tick_us_p99", "master_work_us_p50", "master_work_us_p99",
+                 "master_cpu_us_p50",
                  "bus_frame_us_p50", "bus_frame_us_p99", "bus_send_us_p50",
                  "bus_recv_us_p50", "bus_frames_per_tick", "bus_us_per_tick_est",
                  "bus_share_of_tick", "bus_us_per_tick_master_est", "aba_us_p50",
@@ -260,6 +265,7 @@ def run(seconds: float, drives_only: bool = False) -> dict[str, Any]:
     work = np.zeros(n)
     wait = np.zeros(n)
     lag = np.zeros(n)
+    cpu = np.zeros(n)
     age = np.zeros(n)
     late = 0
     master = backend.master
@@ -295,10 +301,12 @@ def run(seconds: float, drives_only: bool = False) -> dict[str, Any]:
                 if deadline - now > SPIN_S:
                     time.sleep(deadline - now - SPIN_S)
             wait_s[0] = 0.0
+            c = time.thread_time()
             a = time.perf_counter()
             core.keepalive(k * PERIOD_S)
             core.tick(k * PERIOD_S, a - (t0 + (k - 1) * PERIOD_S) if k else PERIOD_S)
             b_ = time.perf_counter()
+            cpu[k] = time.thread_time() - c
             work[k] = b_ - a
             wait[k] = wait_s[0]
             lag[k] = a - deadline
@@ -336,6 +344,7 @@ def run(seconds: float, drives_only: bool = False) -> dict[str, Any]:
         **tick, **wt, **mw,
         "late_cycles_own_work": count_over(own, PERIOD_S),
         "late_fraction_own_work": round(count_over(own, PERIOD_S) / n, 5),
+        **summary_us("master_cpu_us", cpu),
         **summary_us("start_lag_us", lag, maximum=False),
         "emulator_busy_us_per_tick": round(busy / n * US, 1),
         **frame,
@@ -369,7 +378,8 @@ def reading(r: dict[str, Any]) -> str:
         f"on the master's own work alone {r['late_cycles_own_work']} "
         f"({r['late_fraction_own_work']:.2%})",
         f"tick p50 {r['tick_us_p50']} µs = {r['tick_per_aba']} aba: master's own work "
-        f"{r['master_work_us_p50']} µs ({r['master_work_per_aba']} aba) + wait for the "
+        f"{r['master_work_us_p50']} µs ({r['master_work_per_aba']} aba; its CPU "
+        f"{r['master_cpu_us_p50']} µs) + wait for the "
         f"feedback {r['wait_us_p50']} µs; emulator busy {r['emulator_busy_us_per_tick']} "
         f"µs/tick",
         f"virtual bus: {r['bus_frame_us_p50']} µs/frame (p99 {r['bus_frame_us_p99']}) = "

@@ -151,7 +151,7 @@ NEW_KEYS = ("bus_frame_us_p50", "bus_frame_us_p99", "bus_frames_per_tick",
             "bus_us_per_tick_est", "bus_share_of_tick", "bus_send_us_p50",
             "bus_recv_us_p50", "bus_us_per_tick_master_est", "master_work_us_p50",
             "master_work_us_p99", "aba_us_p50", "tick_per_aba", "bus_frame_per_aba",
-            "master_work_per_aba", "emulator_busy_us_per_tick")
+            "master_work_per_aba", "emulator_busy_us_per_tick", "master_cpu_us_p50")
 #: figures that may be 0 on a machine that keeps up (nothing to wait for, nothing late)
 MAY_BE_ZERO = ("wait_us_p50", "wait_us_p99", "wait_per_aba", "late_cycles_own_work")
 
