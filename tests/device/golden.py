@@ -15,10 +15,13 @@ the tick does:
 - 9.0–9.25 s: the game stalls (no refresh): the watchdog starts fading the field out, and
   it fades back in; from 9.6 s it stalls for good: the fade ends in a protective stop.
 
-`python -m tests.device.golden` records the three robots' files into
-`tests/device/golden/` from the code as it is; `tests/device/test_golden.py` asserts that
-the code reproduces them to 1e-9. Record only when the physics or control is meant to
-change, and say so in the commit.
+`python -m tests.device.golden [DIR]` records the three robots' files (into
+`tests/device/golden/` by default) from the code as it is, with the platform's
+fingerprint; `tests/device/test_golden.py` asserts that the code reproduces them to 1e-9.
+On a platform with another fingerprint (numpy, Pinocchio, BLAS or SIMD differ, and with
+them last bits) the test records the reference afresh: this scenario, run on the device
+and therapy code of `RECORDED_AT` taken out of git. Record the files only when the
+physics or control is meant to change, and say so in the commit.
 """
 
 from __future__ import annotations
@@ -44,6 +47,8 @@ from therapy.virtual_patient import VirtualPatient, preset
 from therapy.workspace import default_workspace
 
 GOLDEN_DIR = Path(__file__).resolve().parent / "golden"
+#: the commit whose code the files were recorded from (before the speed work)
+RECORDED_AT = "0b26e6520d943407e12ab40622e2ef89cad2370a"
 ROBOTS = ("rehab3d", "exo5", "wrex5")
 DURATION_S = 10.0
 SEED = 11
@@ -124,12 +129,34 @@ def path(robot_name: str) -> Path:
     return GOLDEN_DIR / f"{robot_name}.npz"
 
 
-def record() -> None:
-    GOLDEN_DIR.mkdir(exist_ok=True)
+def platform_fingerprint() -> str:
+    """What the last bits of a trajectory depend on besides the code: numpy's and
+    Pinocchio's versions, numpy's BLAS and the SIMD extensions numpy dispatches to (its
+    products fuse multiply-adds, its tanh is its own). A recording compares bit for bit
+    only on the same fingerprint."""
+    import json
+
+    import pinocchio as pin
+
+    cfg = np.show_config(mode="dicts")
+    blas = cfg.get("Build Dependencies", {}).get("blas", {})
+    simd = cfg.get("SIMD Extensions", {})
+    return json.dumps({"numpy": np.__version__, "pinocchio": pin.__version__,
+                       "blas": [blas.get("name"), blas.get("version")],
+                       "simd": sorted(simd.get("found", []))}, sort_keys=True)
+
+
+def record(out_dir: Path = GOLDEN_DIR) -> None:
+    """Record the three robots' scenarios into `out_dir` with this platform's fingerprint."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    fingerprint = np.array(platform_fingerprint())
     for name in ROBOTS:
-        np.savez_compressed(path(name), **run_scenario(name))
-        print(f"recorded {path(name)}")
+        target = out_dir / f"{name}.npz"
+        np.savez_compressed(target, **run_scenario(name), fingerprint=fingerprint)
+        print(f"recorded {target}")
 
 
 if __name__ == "__main__":
-    record()
+    import sys
+
+    record(Path(sys.argv[1]) if len(sys.argv) > 1 else GOLDEN_DIR)
