@@ -158,8 +158,8 @@ class SimBackend(Backend):
     # (~1.5–4 µs on these VMs) costs more than the arithmetic in Python. Products with
     # the Jacobian and the tanh stay numpy's: its products fuse multiply-adds and its tanh
     # is its own, so Python's floats would differ in the last bit, and the passivity
-    # observer's and the patient's thresholds turn last bits into 1e-5 rad within a
-    # second (tests/device/test_golden.py holds the trajectories to 1e-9). `np.dot`
+    # observer's and the patient's thresholds turn last bits into 1e-4 rad within 1.4 s
+    # (wrex5; tests/device/test_golden.py holds the trajectories to 1e-9). `np.dot`
     # gives `@`'s bits for ~1.5 µs less.
     def _human_force(self, x: list[float], xd: list[float]) -> list[float]:
         """The hand's force [N]: f0 + k·(target − x) − b·ẋ, capped at max_force_n, minus
