@@ -81,6 +81,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from benchmarks import reference  # noqa: E402
 from device.can.emulated import EmulatedCanBackend  # noqa: E402
 from device.fields import GravityCompensation, Spring  # noqa: E402
 from device.robots import load_robot  # noqa: E402
@@ -209,20 +210,7 @@ def bus_frame_cost(n: int = BUS_FRAMES, warmup: int = BUS_WARMUP
 def aba_us_p50(robot: Robot, n: int = ABA_CALLS) -> float:
     """Median µs of one `pin.aba` on the simulator's model (`SimBackend.model`: the
     robot's `model_arm`) at the robot's home posture, as benchmarks/headless.py does."""
-    import pinocchio as pin
-
-    model = robot.model_arm
-    data = model.createData()
-    q = robot.q_home.copy()
-    v, tau = np.zeros(model.nv), np.zeros(model.nv)
-    out = np.empty(n)
-    perf = time.perf_counter
-    for i in range(-200, n):
-        t0 = perf()
-        pin.aba(model, data, q, v, tau)
-        if i >= 0:
-            out[i] = perf() - t0
-    return float(np.median(out) * US)
+    return reference.aba_us_p50(robot.model_arm, robot.q_home, n)
 
 
 # ------------------------------------------------------------------ instrumentation

@@ -45,6 +45,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from benchmarks import reference  # noqa: E402
 from device.robots import KNOWN_ROBOTS, load_robot  # noqa: E402
 from device.servo import LockstepDriver  # noqa: E402
 from device.sim import SimBackend  # noqa: E402
@@ -58,22 +59,9 @@ TARGET = 20.0
 START_METHOD = "spawn"
 
 
-def aba_us_p50(backend: SimBackend, n: int = 5000) -> float:
+def aba_us_p50(backend: SimBackend) -> float:
     """Median µs of one `pin.aba` on the simulator's model at the robot's home posture."""
-    import pinocchio as pin
-
-    model = backend.model
-    data = model.createData()
-    q = backend.robot.q_home.copy()
-    v, tau = np.zeros(model.nv), np.zeros(model.nv)
-    out = np.empty(n)
-    perf = time.perf_counter
-    for i in range(-200, n):
-        t0 = perf()
-        pin.aba(model, data, q, v, tau)
-        if i >= 0:
-            out[i] = perf() - t0
-    return float(np.median(out) * 1e6)
+    return reference.aba_us_p50(backend.model, backend.robot.q_home)
 
 
 def run(game: str, robot: str, duration_s: float, seed: int = 0) -> dict[str, Any]:

@@ -5,7 +5,6 @@ targets: what a machine measures is the benchmark's report, not a test's."""
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import math
 import subprocess
@@ -18,20 +17,14 @@ import can
 import numpy as np
 import pytest
 
+from tests.benchmarks.loader import load
+
 pytestmark = pytest.mark.timeout(150)
 ROOT = Path(__file__).resolve().parents[2]
 CAN_LOOP_PY = ROOT / "benchmarks" / "can_loop.py"
 
 
-def _load() -> Any:
-    spec = importlib.util.spec_from_file_location("can_loop_benchmark", CAN_LOOP_PY)
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module
-    spec.loader.exec_module(module)  # no work at import: constants and functions only
-    return module
-
-
-bench = _load()
+bench = load("can_loop")
 
 
 def clean_result(**over: Any) -> dict[str, Any]:

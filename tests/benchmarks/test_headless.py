@@ -6,34 +6,25 @@ machine measures is the benchmark's report, not a test's."""
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import math
 import os
 import subprocess
 import sys
 from pathlib import Path
-from types import ModuleType
 from typing import Any
 
 import pytest
 
+from tests.benchmarks.loader import load
+
 pytestmark = pytest.mark.timeout(120)
 ROOT = Path(__file__).resolve().parents[2]
 HEADLESS_PY = ROOT / "benchmarks" / "headless.py"
-COMPARE_PY = ROOT / "benchmarks" / "compare_headless.py"
 
 
-def _load(name: str, path: Path) -> ModuleType:
-    spec = importlib.util.spec_from_file_location(name, path)
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module
-    spec.loader.exec_module(module)  # no work at import: constants and functions only
-    return module
-
-
-headless = _load("headless_benchmark", HEADLESS_PY)
-compare_headless = _load("compare_headless_benchmark", COMPARE_PY)
+headless = load("headless")
+compare_headless = load("compare_headless")
 
 
 def run_batch(tmp_path: Path, jobs: int) -> tuple[subprocess.CompletedProcess, dict]:

@@ -6,35 +6,23 @@ is the benchmark's report, not a test's."""
 from __future__ import annotations
 
 import copy
-import importlib.util
 import math
 import multiprocessing as mp
 import os
-import sys
 import threading
-from pathlib import Path
 
 import numpy as np
 import pytest
 
 from device.faults import Fault
 from device.realtime import LoopRecord
+from tests.benchmarks.loader import load
 
 pytestmark = pytest.mark.timeout(60)
-ROOT = Path(__file__).resolve().parents[2]
-SERVO_LOOP_PY = ROOT / "benchmarks" / "servo_loop.py"
 KNOWN_POLICIES = {"SCHED_OTHER", "SCHED_FIFO", "SCHED_RR", "SCHED_BATCH", "SCHED_IDLE"}
 
 
-def _load():
-    spec = importlib.util.spec_from_file_location("servo_loop_benchmark", SERVO_LOOP_PY)
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module
-    spec.loader.exec_module(module)  # no work at import: constants and functions only
-    return module
-
-
-bench = _load()
+bench = load("servo_loop")
 
 
 def clean_way(**over) -> dict:

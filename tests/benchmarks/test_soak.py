@@ -8,7 +8,6 @@ however the test ends; the fitting helpers are checked on their own, quickly."""
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import os
 import signal
@@ -20,19 +19,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from tests.benchmarks.loader import load
+
 ROOT = Path(__file__).resolve().parents[2]
 SOAK_PY = ROOT / "benchmarks" / "soak.py"
 
 
-def _load_soak():
-    spec = importlib.util.spec_from_file_location("soak_benchmark", SOAK_PY)
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module  # its dataclasses look their module up there
-    spec.loader.exec_module(module)  # no work at import: constants and functions only
-    return module
-
-
-soak = _load_soak()
+soak = load("soak")
 
 
 def group_members(pgid: int) -> list[int]:
