@@ -100,7 +100,7 @@ def run_scenario(robot_name: str) -> dict[str, np.ndarray]:
                                                damping_ns_per_m=20.0, max_force_n=25.0),
                                         floor, GravityCompensation(1.0, 1.0))))
             elif t < 5.0:
-                if not hand.status == "estop":
+                if hand.status != "estop":
                     drv.estop()
             elif t < 5.2:
                 if hand.status != "ok":
