@@ -4,6 +4,9 @@ PYTHON ?= python3
 VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed-stamp
+# pytest-xdist workers for `make test`: one per core ("auto"); TEST_JOBS=0 runs serially
+# (tests/conftest.py groups the wall-clock tests onto one worker)
+TEST_JOBS ?= auto
 
 .PHONY: run test lint bench clean
 
@@ -18,7 +21,7 @@ run: $(STAMP)
 
 test: $(STAMP)
 	$(VENV)/bin/ruff check .
-	$(PY) -m pytest -q
+	$(PY) -m pytest -q -n $(TEST_JOBS) --dist loadgroup
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .

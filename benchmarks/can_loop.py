@@ -26,7 +26,10 @@ what the emulator does while the master waits shows up in the master's tick. Rep
   tick started on its deadline and not waited for the bus; master_cpu_us_p50 / p99 /
   max: the CPU time the master's thread used in the tick (`time.thread_time`), so that
   own work well above it is time the thread was runnable but not running (the GIL held
-  by the emulator thread, or the VM descheduling it); start_lag_us_p50 / p99: how far
+  by the emulator thread, or the VM descheduling it), and late_cycles_own_cpu: the ticks
+  whose master CPU time alone exceeded the period, what the master's computation would
+  cost a tick with the interpreter to itself (drives on a real bus are other machines,
+  the emulator thread is not); start_lag_us_p50 / p99: how far
   after its deadline each tick started (sleep overshoot, and the backlog of earlier late
   ticks: the grid is absolute, a loop that falls behind never catches up);
 - emulator_busy_us_per_tick: the emulator thread's own busy time (`EmulatorStats.busy_s`)
@@ -141,7 +144,7 @@ POSITIVE_KEYS = ("tick_us_p50", "tick_us_p99", "master_work_us_p50", "master_wor
 #: the figures that must be there, finite and >= 0 (a loop that keeps up waits for
 #: nothing: the emulator answered during the sleep)
 NONNEGATIVE_KEYS = ("wait_us_p50", "wait_us_p99", "late_cycles", "late_cycles_own_work",
-                    "wait_per_aba")
+                    "late_cycles_own_cpu", "wait_per_aba")
 
 
 def problems(r: dict[str, Any]) -> list[str]:
@@ -333,6 +336,8 @@ def run(seconds: float, drives_only: bool = False) -> dict[str, Any]:
         "late_cycles_own_work": count_over(own, PERIOD_S),
         "late_fraction_own_work": round(count_over(own, PERIOD_S) / n, 5),
         **summary_us("master_cpu_us", cpu),
+        "late_cycles_own_cpu": count_over(cpu, PERIOD_S),
+        "late_fraction_own_cpu": round(count_over(cpu, PERIOD_S) / n, 5),
         **summary_us("start_lag_us", lag, maximum=False),
         "emulator_busy_us_per_tick": round(busy / n * US, 1),
         **frame,
@@ -364,7 +369,8 @@ def reading(r: dict[str, Any]) -> str:
     return "\n".join([
         f"late cycles {r['late_cycles']} of {r['ticks']} ({r['late_fraction']:.2%}); "
         f"on the master's own work alone {r['late_cycles_own_work']} "
-        f"({r['late_fraction_own_work']:.2%})",
+        f"({r['late_fraction_own_work']:.2%}); on its CPU time alone "
+        f"{r['late_cycles_own_cpu']} ({r['late_fraction_own_cpu']:.2%})",
         f"tick p50 {r['tick_us_p50']} µs = {r['tick_per_aba']} aba: master's own work "
         f"{r['master_work_us_p50']} µs ({r['master_work_per_aba']} aba; its CPU "
         f"{r['master_cpu_us_p50']} µs) + wait for the "

@@ -12,13 +12,24 @@ warmed up for 400 ticks. Then, each timed as the best of 7 repeats of 2 000 call
 - the servo's parts on the last reading: the backend read, the kinematics, the speed and
   force checks, the passivity scale, the field's force, JᵀF, gravity, the passivity
   observer; and the plant's: the held torque (hand, friction), one `aba`;
-- the Pinocchio floor: the calls a tick cannot do without — the servo's frame Jacobian
-  and gravity, the plant's frame Jacobian and its two `aba` — timed the same way.
+- the Pinocchio floor: the calls a tick cannot do without — the frame Jacobian (the
+  servo's, which the plant reuses through `Robot.hand_motion`), gravity and the plant's two
+  `aba` — timed the same way;
+- the exact floor: the Pinocchio floor plus the numpy calls the tick keeps so as to stay
+  bit for bit what the golden trajectories hold (`tests/device/test_golden.py`): the
+  Jacobian products J·v and JᵀF (servo and plant), numpy's tanh of the plant's friction,
+  and the arrays `aba` takes and gives back. Python floats in their place change the last
+  bits (fused multiply-adds, numpy's own tanh), which the passivity observer's and the
+  patient's thresholds grow into 1e-4 rad.
 
 Each figure is also given in units of one `pin.aba` on the simulator's model at home
 (`*_per_aba`), measured in the same run; `tick_per_floor` is the whole tick over the
-floor (issue 15's target: ≤ 3). The run fails (exit 1) when the device did not stay "ok"
-through the warm-up and the timed ticks: a stopped device would time a braked tick.
+floor (issue 15's target: ≤ 3), `tick_per_exact_floor` over the exact floor. A pure-Python
+reference (`py_ref_us`: a fixed loop of float arithmetic and calls, the kind of work the
+tick's logic is) is timed in the same run too, as `aba` does not slow down with the host's
+interpreter as Python code does (`tick_per_py_ref`). The run fails (exit 1) when the
+device did not stay "ok" through the warm-up and the timed ticks: a stopped device would
+time a braked tick.
 """
 
 from __future__ import annotations
@@ -38,6 +49,16 @@ REPEAT, NUMBER = 7, 2000
 
 def _best_us(fn, number: int = NUMBER) -> float:
     return min(timeit.repeat(fn, number=number, repeat=REPEAT)) / number * 1e6
+
+
+def _py_ref() -> float:
+    """A fixed piece of pure Python: 3-vector float arithmetic through small calls."""
+    def axpy(a: float, x: tuple, y: tuple) -> tuple:
+        return (a * x[0] + y[0], a * x[1] + y[1], a * x[2] + y[2])
+    acc = (0.0, 0.0, 0.0)
+    for k in range(100):
+        acc = axpy(1e-3 * k, (1.0, 2.0, 3.0), acc)
+    return acc[0]
 
 
 def profile(robot_name: str) -> dict:
@@ -80,8 +101,24 @@ def profile(robot_name: str) -> dict:
         m, d = be.model, be.model.createData()
         z = np.zeros(rob.nv)
         lwa = pin.LOCAL_WORLD_ALIGNED
-        fid = be.handle_id
+        f3 = [1.0, 2.0, 3.0]
+        inv_eps = 1.0 / 0.01
+
+        def numpy_exact() -> None:  # the numpy calls a bit-exact tick keeps (see above)
+            np.dot(J, v)
+            np.dot(J.T, np.array(f3))
+            np.dot(J.T, np.array(f3))
+            np.tanh(v * inv_eps).tolist()
+            np.array(vl0).tolist()
+            np.array(vl0)
+            np.array(vl0)
+            np.array(vl0).tolist()
+            np.array(vl0)
+
+        vl0 = v.tolist()
         parts = {
+            "py_ref": _py_ref,
+            "floor_numpy_exact": numpy_exact,
             "aba": lambda: pin.aba(m, d, q, z, z),
             "tick": tick,
             "servo_read": be.read,
@@ -98,7 +135,6 @@ def profile(robot_name: str) -> dict:
                                                                      rob.handle_id, lwa),
             "floor_servo_gravity": lambda: pin.computeGeneralizedGravity(
                 rob.model_arm, rob.data_arm, q),
-            "floor_plant_jacobian": lambda: pin.computeFrameJacobian(m, d, q, fid, lwa),
         }
         out: dict = {"robot": robot_name}
         for name, fn in parts.items():
@@ -114,10 +150,13 @@ def profile(robot_name: str) -> dict:
     finally:
         drv.close()
     aba = out["aba_us"]
-    floor = (out["floor_servo_jacobian_us"] + out["floor_servo_gravity_us"]
-             + out["floor_plant_jacobian_us"] + 2.0 * aba)
+    floor = out["floor_servo_jacobian_us"] + out["floor_servo_gravity_us"] + 2.0 * aba
+    exact = floor + out["floor_numpy_exact_us"]
     out["floor_us"] = round(floor, 3)
+    out["exact_floor_us"] = round(exact, 3)
     out["tick_per_floor"] = round(out["tick_us"] / floor, 2)
+    out["tick_per_exact_floor"] = round(out["tick_us"] / exact, 2)
+    out["tick_per_py_ref"] = round(out["tick_us"] / out["py_ref_us"], 2)
     for key in list(out):
         if key.endswith("_us") and key != "aba_us":
             out[key.removesuffix("_us") + "_per_aba"] = round(out[key] / aba, 2)
@@ -134,10 +173,12 @@ def main() -> int:
     for r in rows:
         print(f"{r['robot']}: tick {r['tick_us']:.1f} µs = {r['tick_per_aba']:.1f} aba "
               f"(aba {r['aba_us']:.2f} µs) = {r['tick_per_floor']:.1f} × the Pinocchio floor "
-              f"of {r['floor_us']:.1f} µs; plant step {r['plant_step_us']:.1f} µs")
+              f"of {r['floor_us']:.1f} µs = {r['tick_per_exact_floor']:.1f} × the exact "
+              f"floor of {r['exact_floor_us']:.1f} µs = {r['tick_per_py_ref']:.1f} × the "
+              f"Python reference; plant step {r['plant_step_us']:.1f} µs")
         for key, val in r.items():
             if key.endswith("_us") and key not in ("tick_us", "aba_us", "floor_us",
-                                                    "plant_step_us"):
+                                                    "exact_floor_us", "plant_step_us"):
                 print(f"    {key.removesuffix('_us'):24s} {val:7.2f} µs  "
                       f"{r[key.removesuffix('_us') + '_per_aba']:5.2f} aba")
     if args.json:

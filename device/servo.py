@@ -274,9 +274,8 @@ class ServoCore:
             self._hold()
             return
         q, v, f = s.q, s.v, s.force_n
-        x, J = self.robot.kinematics(q)
+        x, J, xd = self.robot.hand_motion(q, v)  # the simulated plant reuses this pass
         dot = np.dot  # the same bits as @ for ~1.5 µs less a product at these sizes
-        xd = dot(J, v)
         xl, vl = x.tolist(), xd.tolist()
         v0, v1, v2 = vl
         f0, f1, f2 = f.tolist()

@@ -130,6 +130,8 @@ class Robot:
         self.max_stiffness_n_per_m = (spec.max_stiffness_n_per_m
                                       or self.passive_stiffness_limit(self.q_home))
         self._g = np.zeros(self.nv)
+        #: the last `hand_motion` answer, keyed on its (q, v) bytes
+        self._motion_memo: tuple[bytes, tuple[np.ndarray, np.ndarray, np.ndarray]] | None = None
 
     # ----------------------------------------------------------------- kinematics
     def kinematics(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -139,6 +141,23 @@ class Robot:
         # the handle's placement in data.oMf is a live reference, taken once (~2 µs less
         # than indexing data.oMf each tick); its translation is a view, hence the copy
         return self._handle_pose.translation.copy(), J6[:3]
+
+    def hand_motion(self, q: np.ndarray, v: np.ndarray
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Handle position [m], its 3×nv linear Jacobian and the handle velocity J·v [m/s]
+        at the joint state (q, v) (float arrays of nv). Read-only results: the last answer
+        is kept and handed again for the same (q, v) bits, so that the servo and the
+        simulated plant, which both need them at the reading the servo just took, share one
+        Pinocchio pass (`SimBackend` on the arm model gets the same bits: the arm's bodies
+        add inertia, not joints)."""
+        key = q.tobytes() + v.tobytes()
+        memo = self._motion_memo
+        if memo is not None and memo[0] == key:
+            return memo[1]
+        x, J = self.kinematics(q)
+        out = (x, J, np.dot(J, v))  # np.dot: the same bits as @, ~1.5 µs less
+        self._motion_memo = (key, out)  # one assignment: a reader sees old or new, whole
+        return out
 
     def fk(self, q: np.ndarray) -> np.ndarray:
         """Handle position in the base frame [m], shape (3,)."""

@@ -57,8 +57,6 @@ class SimBackend(Backend):
             self.model = self.model.copy()
             self.model.gravity = pin.Motion.Zero()
         self.data = self.model.createData()
-        self.handle_id = self.model.getFrameId(robot.spec.handle_frame)
-        self._handle_pose = self.data.oMf[self.handle_id]  # a live reference into data
         q_start = robot.q_home if q0 is None else np.asarray(q0, dtype=float)
         if q_start.shape != (robot.nq,) or not np.all(np.isfinite(q_start)):
             raise ValueError(f"q0 must be a finite vector of {robot.nq} joint angles [rad]")
@@ -181,11 +179,10 @@ class SimBackend(Backend):
         and joint friction at (q, v) (the hand's spring is soft: K·T/2 ≈ 0.1 N·s/m)."""
         tau = self._tau_cmd_l
         if self._human_on:
-            J6 = pin.computeFrameJacobian(self.model, self.data, q, self.handle_id,
-                                          pin.LOCAL_WORLD_ALIGNED)
-            J = J6[:3]
-            f = self._human_force(self._handle_pose.translation.tolist(),
-                                  np.dot(J, v).tolist())
+            # at the start of a step (q, v) is the reading the servo just took: the robot
+            # hands back the servo's own kinematics (`Robot.hand_motion`), no second pass
+            x, J, xd = self.robot.hand_motion(q, v)
+            f = self._human_force(x.tolist(), xd.tolist())
             self.f_human = f
             tau = [t + a for t, a in zip(tau, np.dot(J.T, np.array(f)).tolist(), strict=True)]
         elif self.f_human is not self._zero3:

@@ -146,7 +146,8 @@ NEW_KEYS = ("bus_frame_us_p50", "bus_frame_us_p99", "bus_frames_per_tick",
             "master_work_us_p99", "aba_us_p50", "tick_per_aba", "bus_frame_per_aba",
             "master_work_per_aba", "emulator_busy_us_per_tick", "master_cpu_us_p50")
 #: figures that may be 0 on a machine that keeps up (nothing to wait for, nothing late)
-MAY_BE_ZERO = ("wait_us_p50", "wait_us_p99", "wait_per_aba", "late_cycles_own_work")
+MAY_BE_ZERO = ("wait_us_p50", "wait_us_p99", "wait_per_aba", "late_cycles_own_work",
+               "late_cycles_own_cpu")
 
 
 def test_a_one_second_run_exits_0_with_every_figure(tmp_path: Path):
@@ -169,6 +170,7 @@ def test_a_one_second_run_exits_0_with_every_figure(tmp_path: Path):
         assert r[f"master_work_us_{p}"] <= r[f"tick_us_{p}"]
         assert r[f"wait_us_{p}"] <= r[f"tick_us_{p}"]
     assert r["late_cycles_own_work"] <= r["ticks"]
+    assert r["late_cycles_own_cpu"] <= r["ticks"]
     # bus_us_per_tick_est is the product it claims to be (both figures rounded)
     est = r["bus_frame_us_p50"] * r["bus_frames_per_tick"]
     assert r["bus_us_per_tick_est"] == pytest.approx(est, rel=1e-3, abs=0.1)

@@ -278,8 +278,9 @@ def test_passive_mode_over_the_emulated_ak_motors_with_local_gains_matches_the_s
         vp = passive_patient("healthy", rob, 0, backend.grip_full_scale_n)
         with LockstepDriver(backend) as drv:
             out[kind] = run_passive(PassiveParams(period_s=16.0), drv, vp).to_dict()
-            if kind == "ak":
-                assert backend.master.stats["local_gain_cycles"] > 15000
+            if kind == "ak":  # the events say why, should a run ever brake early
+                assert backend.master.stats["local_gain_cycles"] > 15000, (
+                    backend.master.stats, drv.core.safety.events)
     assert out["ak"]["completion_time_s"] == out["sim"]["completion_time_s"] == 16.0
     assert out["ak"]["max_path_error_mm"] == pytest.approx(out["sim"]["max_path_error_mm"],
                                                            abs=0.2)

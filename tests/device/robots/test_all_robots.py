@@ -23,6 +23,31 @@ def test_jacobian_equals_finite_differences_of_fk(robot):
         np.testing.assert_allclose(robot.jacobian(q), fd, atol=1e-6)
 
 
+def test_hand_motion_is_the_kinematics_at_every_state_and_the_arm_models_too(robot):
+    """`hand_motion` hands back its last answer for the same (q, v): it must be the fresh
+    one at every state, whatever came before (the same q with another v, the same v with
+    another q, a -0.0 for a 0.0), and bit for bit what the arm model (`SimBackend`'s)
+    computes, since the simulated plant takes the servo's answer for its own."""
+    import pinocchio as pin
+
+    rng = np.random.default_rng(11)
+    fid = robot.model_arm.getFrameId(robot.spec.handle_frame)
+    data = robot.model_arm.createData()
+    q = rng.uniform(robot.q_lower, robot.q_upper)
+    v = rng.normal(0.0, 1.0, robot.nv)
+    states = [(q, v), (q, v), (q, 2.0 * v), (q + 0.1, 2.0 * v), (q + 0.1, 2.0 * v)]
+    states += [(rng.uniform(robot.q_lower, robot.q_upper), rng.normal(0.0, 1.0, robot.nv))
+               for _ in range(50)]
+    states += [(np.zeros(robot.nv), np.zeros(robot.nv)), (-np.zeros(robot.nv),
+                                                           np.zeros(robot.nv))]
+    for qs, vs in states:
+        x, J, xd = robot.hand_motion(qs, vs)
+        J6 = pin.computeFrameJacobian(robot.model_arm, data, qs, fid, pin.LOCAL_WORLD_ALIGNED)
+        assert np.array_equal(J, J6[:3])
+        assert np.array_equal(x, data.oMf[fid].translation)
+        assert np.array_equal(xd, J6[:3] @ vs)
+
+
 def test_contract_shapes_and_limits(robot):
     assert robot.nq == robot.nv == robot.q_lower.shape[0]
     assert np.all(robot.q_lower < robot.q_upper)
