@@ -47,7 +47,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 REPEAT, NUMBER = 7, 2000
 
 
-def _best_us(fn, number: int = NUMBER) -> float:
+def _best_us(fn, number: int | None = None) -> float:
+    """Best of REPEAT × `number` (default NUMBER, read at the call) calls of `fn` [µs]."""
+    number = NUMBER if number is None else number
     return min(timeit.repeat(fn, number=number, repeat=REPEAT)) / number * 1e6
 
 
