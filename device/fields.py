@@ -2,7 +2,9 @@
 
 A field is a small frozen value object; therapy and game code build them, the servo loop
 evaluates them at 1 kHz as a Cartesian force F(x, v, t) [N] at the handle and maps it to
-joint torques with tau = J(q).T @ F. Gravity compensation is the one joint-space term.
+joint torques with tau = J(q).T @ F. Two terms are joint-space: gravity compensation and
+the tracking feedforward (`TrackingFeedforward`: the reference's motion, which the servo
+turns into the torques that move the arm along it with Pinocchio's `rnea`).
 Fields compose by summing: `a + b` is a `FieldSet`.
 
 Each field also reports the stiffness it renders where the handle is
@@ -582,6 +584,71 @@ class GravityCompensation(Field):
         return [self.device, self.arm]
 
 
+#: Bounds of `TrackingFeedforward`'s reference (above a passive path's or a game's reach).
+FEEDFORWARD_MAX_SPEED_M_S = 2.0
+FEEDFORWARD_MAX_ACCEL_M_S2 = 20.0
+FEEDFORWARD_MAX_JERK_M_S3 = 2000.0
+FEEDFORWARD_MAX_HORIZON_S = 0.1
+
+
+@dataclass(frozen=True)
+class TrackingFeedforward(Field):
+    """The reference motion a tracking spring follows, for the servo's computed-torque
+    feedforward (joint space, like gravity compensation; no Cartesian force).
+
+    At servo time t the reference has velocity v(t) = v + a·s + ½·j·s² [m/s] and
+    acceleration a(t) = a + j·s [m/s²], s = clip(t − t_ref_s, 0, horizon_s) (extrapolated
+    between the game's refreshes, then held); the servo renders
+    `Robot.tracking_feedforward(q, J, v(t), a(t), arm)`: M·q̈_d + C·q̇_d + friction(q̇_d)
+    for the least-norm joint motion that moves the handle so, with the patient's arm's
+    inertia when `arm`. The tracking spring then corrects only what the model misses. A
+    set holds at most one. Not a stiffness (not scaled by the passivity layer); the
+    watchdog's gain fades it with the rest of the field."""
+
+    velocity_m_s: Vec
+    accel_m_s2: Vec = (0.0, 0.0, 0.0)
+    jerk_m_s3: Vec = (0.0, 0.0, 0.0)
+    t_ref_s: float = 0.0
+    horizon_s: float = 0.05
+    arm: bool = True
+    code: ClassVar[int] = 9
+
+    def __post_init__(self) -> None:
+        for name, bound in (("velocity_m_s", FEEDFORWARD_MAX_SPEED_M_S),
+                            ("accel_m_s2", FEEDFORWARD_MAX_ACCEL_M_S2),
+                            ("jerk_m_s3", FEEDFORWARD_MAX_JERK_M_S3)):
+            vec = _vec(f"TrackingFeedforward.{name}", getattr(self, name))
+            if math.sqrt(vec[0] ** 2 + vec[1] ** 2 + vec[2] ** 2) > bound:
+                raise ValueError(f"TrackingFeedforward.{name} must have a magnitude <= "
+                                 f"{bound:g}, got {list(vec)}")
+            object.__setattr__(self, name, vec)
+        t_ref = float(self.t_ref_s)
+        if not math.isfinite(t_ref):
+            raise ValueError(f"TrackingFeedforward.t_ref_s must be finite, got {self.t_ref_s!r}")
+        object.__setattr__(self, "t_ref_s", t_ref)
+        object.__setattr__(self, "horizon_s", _nonneg(
+            "TrackingFeedforward.horizon_s", self.horizon_s, FEEDFORWARD_MAX_HORIZON_S))
+        if self.arm not in (True, False, 0.0, 1.0):
+            raise ValueError(f"TrackingFeedforward.arm must be True or False, got {self.arm!r}")
+        object.__setattr__(self, "arm", bool(self.arm))
+
+    def force(self, x: Vec, v: Vec, t: float) -> Vec:
+        return (0.0, 0.0, 0.0)
+
+    def reference(self, t: float) -> tuple[Vec, Vec]:
+        """The reference's (velocity [m/s], acceleration [m/s²]) at servo time t [s]."""
+        s = min(max(t - self.t_ref_s, 0.0), self.horizon_s)
+        (vx, vy, vz), (ax, ay, az), (jx, jy, jz) = (self.velocity_m_s, self.accel_m_s2,
+                                                    self.jerk_m_s3)
+        h = 0.5 * s * s
+        return ((vx + ax * s + jx * h, vy + ay * s + jy * h, vz + az * s + jz * h),
+                (ax + jx * s, ay + jy * s, az + jz * s))
+
+    def pack(self) -> list[float]:
+        return [*self.velocity_m_s, *self.accel_m_s2, *self.jerk_m_s3, self.t_ref_s,
+                self.horizon_s, float(self.arm)]
+
+
 @dataclass(frozen=True)
 class FieldSet(Field):
     """The sum of several fields."""
@@ -603,7 +670,12 @@ class FieldSet(Field):
         if dev > 1.0 + 1e-12 or arm > 1.0 + 1e-12:
             raise ValueError(f"gravity compensation fractions add up to device={dev:g}, "
                              f"arm={arm:g}; each must be <= 1")
-        forces = tuple(f for f in flat if not isinstance(f, GravityCompensation))
+        ff = tuple(f for f in flat if isinstance(f, TrackingFeedforward))
+        if len(ff) > 1:
+            raise ValueError(f"a field set holds at most one TrackingFeedforward, got {len(ff)}")
+        object.__setattr__(self, "_feedforward", ff[0] if ff else None)
+        forces = tuple(f for f in flat
+                       if not isinstance(f, GravityCompensation | TrackingFeedforward))
         object.__setattr__(self, "_forces", forces)
         object.__setattr__(self, "_stiff", tuple(f for f in forces if f.stiff))
         object.__setattr__(self, "_scaled", tuple((f, f.stiff) for f in forces))
@@ -663,6 +735,11 @@ class FieldSet(Field):
         """(device, arm) gravity-compensation fractions of the whole set."""
         return self._gravity  # type: ignore[attr-defined]
 
+    @property
+    def feedforward(self) -> TrackingFeedforward | None:
+        """The set's `TrackingFeedforward`, or None."""
+        return self._feedforward  # type: ignore[attr-defined]
+
     def pack(self) -> list[float]:
         raise TypeError("a FieldSet packs as several slots; use pack_fields()")
 
@@ -674,7 +751,7 @@ def as_field_set(f: Field) -> FieldSet:
 
 _FIELD_TYPES: tuple[type[Field], ...] = (
     Spring, Damper, ConstantForce, PlaneWall, BoxWall, Channel, GravityCompensation,
-    ErrorAugmentation)
+    ErrorAugmentation, TrackingFeedforward)
 _BY_CODE: dict[int, type[Field]] = {cls.code: cls for cls in _FIELD_TYPES}
 if len(_BY_CODE) != len(_FIELD_TYPES):
     raise RuntimeError("device.fields: field type codes must be unique")
@@ -723,6 +800,9 @@ def unpack_fields(buf: np.ndarray) -> FieldSet:
         elif cls is ErrorAugmentation:
             items.append(ErrorAugmentation(tuple(p[0:3]), tuple(p[3:6]), p[6], p[7], p[8],
                                            p[9]))
+        elif cls is TrackingFeedforward:
+            items.append(TrackingFeedforward(tuple(p[0:3]), tuple(p[3:6]), tuple(p[6:9]),
+                                             p[9], p[10], p[11]))
         else:
             items.append(GravityCompensation(p[0], p[1]))
     return FieldSet(tuple(items))

@@ -3,7 +3,8 @@
 `ServoCore.tick(t)` is one servo period, the same code in both drivers:
 
     read backend → safety checks → evaluate the field (stiff part scaled to the
-    passivity bound at the posture) → tau = J.T @ F (+ gravity) → clamp to tau_max
+    passivity bound at the posture) → tau = J.T @ F (+ gravity, + the tracking
+    feedforward's inverse dynamics) → clamp to tau_max
     → passivity observer (+ its damping, fitted to tau_max) → write backend
 
 When the safety layer says the device may not move, the tick writes zero torque with the
@@ -148,6 +149,12 @@ def solve3(a: np.ndarray, b: np.ndarray) -> tuple[float, float, float]:
     return (x0, x1, x2)
 
 
+#: A new field that differs from the one it replaces by at most this much [N] at the last
+#: reading is a refresh: no cross-fade (`ServoCore.set_field`). 0.25 N is below the
+#: ~0.5 N a hand resolves at the arm's forces (a 7–10 % Weber fraction at 5 N).
+FADE_MIN_STEP_N = 0.25
+
+
 class ServoCore:
     """One robot's servo loop state: the active field, safety, and the last reading."""
 
@@ -222,7 +229,10 @@ class ServoCore:
         sent before the latest reset). While running, the switch never steps the force:
         the difference between what the device rendered and what the new field renders
         at the last reading fades out over `fade_in_s` (a switch in the middle of a fade
-        starts from the blended force, so fields sent every frame converge smoothly). A field
+        starts from the blended force, so fields sent every frame converge smoothly), except
+        for a refresh that differs from the field it replaces by at most FADE_MIN_STEP_N at
+        the last reading, which is rendered at once (its step is below what a hand feels,
+        and fading every refresh would delay a moving field by ~fade_in_s/2). A field
         stiffer than the robot renders stably raises `ValueError` and changes nothing."""
         fs = as_field_set(field)
         check_stiffness(fs, self.robot.max_stiffness_n_per_m, self.robot.name)
@@ -236,10 +246,22 @@ class ServoCore:
             xl, vl, scale = self.x.tolist(), self.xd.tolist(), self.stiffness_scale
             nx, ny, nz = (fs.force(xl, vl, t) if scale == 1.0
                           else fs.force_scaled(xl, vl, t, scale))
-            ox, oy, oz = self._f_out
-            (gd, ga), (od, oa) = fs.gravity, self._g_out
-            self._fade = ((ox - nx, oy - ny, oz - nz), (od - gd, oa - ga))
-            self.t_switch = t
+            # a refresh of the same field (a moving reference, an assistance that changes
+            # with the hand) differs from the field it replaces by less than
+            # FADE_MIN_STEP_N there: it is rendered at once, any fade in progress going on
+            # as it was; fading each refresh's small step would render the field's change
+            # ~fade_in_s/2 late (a tracking spring's damping on a reference accelerating
+            # at 0.15 m/s² then drags 0.6 N behind)
+            old = self.field
+            px, py, pz = (old.force(xl, vl, t) if scale == 1.0
+                          else old.force_scaled(xl, vl, t, scale))
+            dx, dy, dz = px - nx, py - ny, pz - nz
+            if (dx * dx + dy * dy + dz * dz > FADE_MIN_STEP_N * FADE_MIN_STEP_N
+                    or fs.gravity != old.gravity):
+                ox, oy, oz = self._f_out
+                (gd, ga), (od, oa) = fs.gravity, self._g_out
+                self._fade = ((ox - nx, oy - ny, oz - nz), (od - gd, oa - ga))
+                self.t_switch = t
         self.field = fs
         self._grav = fs.gravity
         self.keepalive(t)
@@ -326,6 +348,10 @@ class ServoCore:
         self._f_out = (fx, fy, fz)
         self._g_out = (g_dev, g_arm)
         tau_f = dot(J.T, np.array((fx * gain, fy * gain, fz * gain)))
+        ff = field.feedforward
+        if ff is not None:  # computed-torque feedforward of a moving reference
+            v_ref, a_ref = ff.reference(t)
+            tau_f = tau_f + gain * self.robot.tracking_feedforward(q, J, v_ref, a_ref, ff.arm)
         if self._posture is not None:
             k_ns, d_ns = self._posture
             tau_f = tau_f + gain * null_space_torque(J, q, v, self.robot.q_home, k_ns, d_ns)

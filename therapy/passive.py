@@ -9,11 +9,16 @@ steps it to the end and returns its `PassiveResult` (completion time, stops, tra
 errors, events, and the sampled signals for plots).
 
 Behaviour (seed 000, section 3.2; defaults from there: 60 N, 4 s, half speed):
-- The path and its timing come from `therapy.paths` (smooth, corners at rest). The robot
-  tracks the moving reference with a stiff task-space spring-damper (`Spring` with the
-  reference's position and velocity, refreshed every 16 ms and extrapolated by the
-  servo in between) plus gravity compensation of the device and the arm, inside the play
-  area's walls.
+- The path and its timing come from `therapy.paths` (smooth, corners at rest: each
+  straight move is minimum-jerk, so velocity and acceleration are continuous and zero
+  at every corner and turn-back, and the period is kept). The robot tracks the moving
+  reference with a stiff task-space spring-damper (`Spring` with the reference's
+  position and velocity, refreshed every 16 ms and extrapolated by the servo in
+  between) under three model terms: gravity compensation of the device and the arm;
+  the computed-torque feedforward of the reference's motion (`TrackingFeedforward`: the
+  servo's Pinocchio `rnea` on the robot-plus-arm model, with the joints' friction); and
+  the arm's estimated viscous resistance carried at the reference's velocity
+  (`DampingEstimate`, during the exercise), all inside the play area's walls.
 - When the measured interaction force exceeds the force limit, the set point freezes
   where it is, on the path, and the robot holds it (the same tick's reading is the one
   that stops it: within one servo tick of the crossing). The patient's push deflects the
@@ -40,7 +45,14 @@ from typing import Any
 
 import numpy as np
 
-from device.fields import BoxWall, ConstantForce, Field, GravityCompensation, Spring
+from device.fields import (
+    BoxWall,
+    ConstantForce,
+    Field,
+    GravityCompensation,
+    Spring,
+    TrackingFeedforward,
+)
 from device.safety import SafetyConfig
 from therapy import paths
 from therapy.paths import PathPlan
@@ -52,8 +64,20 @@ TRACK_N_PER_M = 1200.0
 TRACK_DAMPING_NS_PER_M = 40.0
 #: The tracking force never exceeds this fraction of the device's force stop.
 TRACK_MAX_FORCE_FRACTION = 0.8
-#: Ticks between reference refreshes (the game's frame).
+#: Ticks between reference refreshes (the game's frame), and their time [s].
 REFRESH_TICKS = 16
+TICK_S = 1e-3
+REFRESH_S = REFRESH_TICKS * TICK_S
+#: Compensation of the arm's measured viscous resistance: its damping b̂ [N·s/m] is
+#: estimated by least squares of the handle force on the hand velocity (the force the
+#: patient applies, f ≈ −b̂·v, forgetting over COMP_TAU_S [s], only while the path moves
+#: and the force is under half the limit: a spasm is not the arm's damping), within
+#: [0, COMP_MAX_DAMPING_NS_PER_M], and the robot adds b̂·v_ref — at the reference's
+#: velocity, so it vanishes wherever the reference rests — capped at COMP_MAX_N [N] and a
+#: quarter of the force limit.
+COMP_TAU_S = 1.0
+COMP_MAX_DAMPING_NS_PER_M = 60.0
+COMP_MAX_N = 10.0
 #: Samples kept for the result's signals and errors, every this many ticks.
 SAMPLE_TICKS = 10
 WALL_N_PER_M = 800.0
@@ -64,8 +88,6 @@ APPROACH_SETTLE_S = 0.5
 RELEASE_CONFIRM_S = 0.1
 #: Samples this long before a stop are left out of the tracking error [s].
 STOP_ONSET_EXCLUDE_S = 0.1
-#: Coulomb smoothing of the friction feedforward [rad/s].
-FRICTION_V_EPS_RAD_S = 0.01
 
 
 @dataclass(frozen=True)
@@ -140,21 +162,22 @@ def make_plan(params: PassiveParams, robot: Any, safety: SafetyConfig) -> PathPl
     return plan
 
 
-def friction_feedforward_n(robot: Any, q: np.ndarray, v_ref: np.ndarray) -> np.ndarray:
-    """The handle force [N] that cancels the joints' modelled friction (the robot model's
-    viscous and Coulomb coefficients, Coulomb smoothed over FRICTION_V_EPS_RAD_S) at the
-    reference velocity v_ref [m/s]: F = (JJᵀ)⁻¹J·τ_f with τ_f = b·q̇ + c·tanh(q̇/ε),
-    q̇ = J⁺·v_ref. Without it the Coulomb friction alone (0.3 N·m per joint on rehab3d)
-    leaves the elbow 0.5° behind the reference."""
-    J = robot.jacobian(q)
-    JJt = J @ J.T
-    qd = J.T @ np.linalg.solve(JJt, v_ref)
-    tau = robot.viscous * qd + robot.coulomb * np.tanh(qd / FRICTION_V_EPS_RAD_S)
-    return np.linalg.solve(JJt, J @ tau)
+def reference_feedforward(v_ref: np.ndarray, a_ref: np.ndarray, a_next: np.ndarray,
+                          t: float) -> TrackingFeedforward:
+    """The tracking feedforward of the reference at servo time t [s]: its velocity [m/s],
+    acceleration [m/s²] and the jerk to the acceleration `a_next` one refresh later (the
+    servo extrapolates in between), with the patient's arm's inertia. The servo turns it
+    into M·q̈_d + C·q̇_d + the joints' friction (`Robot.tracking_feedforward`); without
+    it the Coulomb friction alone (0.3 N·m per joint on rehab3d) leaves the elbow 0.5°
+    behind the reference, and the inertia another 0.25° at a square's corners."""
+    jerk = (np.asarray(a_next) - np.asarray(a_ref)) / REFRESH_S
+    return TrackingFeedforward(tuple(v_ref.tolist()), tuple(a_ref.tolist()),
+                               tuple(jerk.tolist()), t, horizon_s=2 * REFRESH_S, arm=True)
 
 
 def _tracking_field(robot: Any, safety: SafetyConfig, p: np.ndarray, v: np.ndarray,
-                    t: float, f_ff: np.ndarray | None = None) -> Field:
+                    t: float, ff: TrackingFeedforward | None = None,
+                    compensation_n: np.ndarray | None = None) -> Field:
     lo, hi = robot.workspace_box()
     k = min(TRACK_N_PER_M, TRACK_FRACTION * robot.max_stiffness_n_per_m)
     k_wall = min(WALL_N_PER_M, 0.6 * robot.max_stiffness_n_per_m)
@@ -164,9 +187,51 @@ def _tracking_field(robot: Any, safety: SafetyConfig, p: np.ndarray, v: np.ndarr
                       target_velocity=tuple(v.tolist()), t_ref_s=t,
                       max_force_n=TRACK_MAX_FORCE_FRACTION * safety.force_limit_n,
                       local=True))  # in the joints' own loops too, where they can
-    if f_ff is not None and np.any(f_ff != 0.0):
-        field = field + ConstantForce(tuple(f_ff.tolist()))
+    if ff is not None:
+        field = field + ff
+    if compensation_n is not None and np.any(compensation_n != 0.0):
+        field = field + ConstantForce(tuple(compensation_n.tolist()))
     return field
+
+
+def compensation_force_n(damping_ns_per_m: float, v_ref: np.ndarray,
+                         force_limit_n: float) -> np.ndarray:
+    """The force [N] that carries the arm's estimated viscous resistance at the reference
+    velocity v_ref [m/s]: b̂·v_ref, its magnitude capped at COMP_MAX_N and a quarter of
+    the stop's force limit, so it never carries a push near the limit."""
+    cap = min(COMP_MAX_N, 0.25 * force_limit_n)
+    f = damping_ns_per_m * np.asarray(v_ref, dtype=float)
+    mag = float(np.linalg.norm(f))
+    return f if mag <= cap else f * (cap / mag)
+
+
+class DampingEstimate:
+    """Least squares of the patient's force f [N] on the hand velocity v [m/s], f ≈ −b·v,
+    with exponential forgetting over `tau_s`: b̂ = −Σf·v / Σv·v, in [0, b_max]; 0 until
+    the hand has moved (Σv·v ≥ (1 cm/s)² s)."""
+
+    def __init__(self, tau_s: float = COMP_TAU_S, b_max: float = COMP_MAX_DAMPING_NS_PER_M,
+                 dt_s: float = TICK_S) -> None:
+        self.keep = 1.0 - dt_s / tau_s
+        self.dt_s, self.b_max = dt_s, b_max
+        self.s_fv = self.s_vv = 0.0
+
+    def observe(self, force_n: np.ndarray, velocity_m_s: np.ndarray) -> None:
+        f, v = np.asarray(force_n), np.asarray(velocity_m_s)
+        self.s_fv = self.keep * self.s_fv + self.dt_s * float(f @ v)
+        self.s_vv = self.keep * self.s_vv + self.dt_s * float(v @ v)
+
+    @property
+    def damping_ns_per_m(self) -> float:
+        if self.s_vv < 1e-4:
+            return 0.0
+        return min(max(-self.s_fv / self.s_vv, 0.0), self.b_max)
+
+
+def _min_jerk_accel(d: np.ndarray, duration_s: float, t: float) -> np.ndarray:
+    """Acceleration [m/s²] at time t [s] of a minimum-jerk move by d [m] in duration_s."""
+    u = min(max(t / duration_s, 0.0), 1.0)
+    return d * (u * (60.0 + u * (-180.0 + 120.0 * u))) / duration_s ** 2
 
 
 #: What `PassiveRun.state` shows: the exercise is moving (also while approaching the
@@ -228,6 +293,7 @@ class PassiveRun:
         self._samples: dict[str, list] = {k: [] for k in (
             "t", "p", "p_ref", "q", "q_ref", "force", "speed", "tau", "moving")}
         self._q_ref_prev: np.ndarray | None = None
+        self.damping = DampingEstimate()  # the arm's resistance, for the compensation
         self._settle()  # no approach needed: the exercise starts at once
         self._wall_s = time.perf_counter() - t_wall
 
@@ -341,28 +407,42 @@ class PassiveRun:
         v = (start - p0) * dh if s < 1.0 else np.zeros(3)
         self.reference = p
         if self._k % REFRESH_TICKS == 0:
-            driver.set_field(_tracking_field(self.robot, self.safety, p, v, driver.t))
+            a, a_next = (_min_jerk_accel(start - p0, lead_s, driver.t - self._t0 + dt)
+                         for dt in (0.0, REFRESH_S))
+            ff = reference_feedforward(v, a, a_next, driver.t)
+            driver.set_field(_tracking_field(self.robot, self.safety, p, v, driver.t, ff))
             driver.keepalive()
             self._act()
         self.hand = driver.step(1)
         self._k += 1
+        self._observe_arm(True)
+
+    def _observe_arm(self, moving: bool) -> None:
+        """One tick of the arm's damping estimate (while the path moves and the force is
+        under half the limit)."""
+        hand = self.hand
+        if moving and float(np.linalg.norm(hand.force)) < 0.5 * self.limit:
+            self.damping.observe(hand.force, hand.velocity)
 
     def _exercise_tick(self) -> None:
         """One tick of the exercise (`_settle` has checked the completion)."""
         hand, driver, robot, limit = self.hand, self.driver, self.robot, self.limit
         t_start, plan = self.t_start, self.plan
         t = hand.t - t_start  # exercise time
-        if self._phase == "moving":
+        moving = self._phase == "moving"
+        if moving:
             tau = hand.t - self._plan_t0
-            p_ref, v_ref, _ = plan.sample(tau)
+            p_ref, v_ref, a_ref = plan.sample(tau)
         else:
-            p_ref, v_ref = self._frozen, np.zeros(3)
+            p_ref, v_ref, a_ref = self._frozen, np.zeros(3), np.zeros(3)
         self.reference = p_ref
         q_ref_prev = self._q_ref_prev
         if self._k % REFRESH_TICKS == 0:
-            q_ff = robot.ik(p_ref, q0=q_ref_prev if q_ref_prev is not None else hand.q)
-            f_ff = friction_feedforward_n(robot, q_ff, v_ref)
-            driver.set_field(_tracking_field(robot, self.safety, p_ref, v_ref, hand.t, f_ff))
+            a_next = plan.sample(tau + REFRESH_S)[2] if moving else a_ref
+            ff = reference_feedforward(v_ref, a_ref, a_next, hand.t)
+            comp = compensation_force_n(self.damping.damping_ns_per_m, v_ref, limit)
+            driver.set_field(_tracking_field(robot, self.safety, p_ref, v_ref, hand.t, ff,
+                                             comp))
             driver.keepalive()
             self._act()
         if self._k % self.sample_ticks == 0:
@@ -387,6 +467,7 @@ class PassiveRun:
             return
         f = float(np.linalg.norm(hand.force))
         t = hand.t - t_start
+        self._observe_arm(self._phase == "moving")
         if self._phase == "moving" and f > limit:
             tau = hand.t - self._plan_t0
             self._frozen = plan.sample(tau)[0]
@@ -474,15 +555,29 @@ def run_passive(params: PassiveParams, driver: Any, patient: Any = None,
 
 def path_distance_m(path: paths.Path, points: np.ndarray, step_m: float = 5e-4
                     ) -> np.ndarray:
-    """Distance [m] of each point (n, 3) from the path, against the path sampled every
-    `step_m` (the error of that sampling is below step²/(8·radius), 0.2 µm here)."""
+    """Distance [m] of each point (n, 3) from the path: to the polyline through the path
+    sampled every `step_m` of arc length (each point projected onto the chords beside
+    its two nearest samples), whose error on an arc of radius r is below step²/(8·r), 0.2 µm
+    here; on straight pieces it is exact."""
     s = np.linspace(0.0, path.length_m, max(2, int(path.length_m / step_m) + 1))
     ref = np.array([path.position(x) for x in s])
     pts = np.asarray(points, dtype=float)
     out = np.empty(len(pts))
+    last = len(ref) - 1
     for i in range(0, len(pts), 256):
-        d = np.linalg.norm(pts[i:i + 256, None, :] - ref[None, :, :], axis=2)
-        out[i:i + 256] = d.min(axis=1)
+        chunk = pts[i:i + 256]
+        dist = np.linalg.norm(chunk[:, None, :] - ref[None, :, :], axis=2)
+        two = np.argpartition(dist, 1, axis=1)[:, :2]  # a closed path's start is its end
+        best = np.full(len(chunk), np.inf)
+        for a, b in ((np.maximum(n - 1, 0), n) if side else (n, np.minimum(n + 1, last))
+                     for n in (two[:, 0], two[:, 1]) for side in (0, 1)):
+            p0, seg = ref[a], ref[b] - ref[a]
+            den = np.einsum("ij,ij->i", seg, seg)
+            u = np.where(den > 0.0, np.einsum("ij,ij->i", chunk - p0, seg)
+                         / np.where(den > 0.0, den, 1.0), 0.0)
+            foot = p0 + np.clip(u, 0.0, 1.0)[:, None] * seg
+            best = np.minimum(best, np.linalg.norm(chunk - foot, axis=1))
+        out[i:i + 256] = best
     return out
 
 

@@ -101,6 +101,13 @@ class Robot:
             model_arm.appendBodyToJoint(jid, body.inertia, pin.SE3.Identity())
         self.model_arm = model_arm
         self.data_arm = model_arm.createData()
+        # zero-gravity copies for the tracking feedforward (rnea then gives M·q̈ + C·q̇,
+        # armature included, without the gravity the servo compensates on its own)
+        self._ff = {}
+        for with_arm, m in ((False, model), (True, model_arm)):
+            m0 = m.copy()
+            m0.gravity = pin.Motion.Zero()
+            self._ff[with_arm] = (m0, m0.createData())
         if not model.existFrame(spec.handle_frame):
             raise ValueError(f"{spec.name}: handle frame {spec.handle_frame!r} not in model")
         self.handle_id = model.getFrameId(spec.handle_frame)
@@ -200,6 +207,31 @@ class Robot:
         if self._ik_solver is None:
             raise NotImplementedError(f"{self.name} has no inverse kinematics")
         return self._ik_solver(self, p, None if q0 is None else np.asarray(q0, dtype=float))
+
+    # ---------------------------------------------------------------- feedforward
+    def tracking_feedforward(self, q: np.ndarray, J: np.ndarray, v_ref: tuple[float, ...],
+                             a_ref: tuple[float, ...], arm: bool = True,
+                             friction_v_eps_rad_s: float = 0.01) -> np.ndarray:
+        """Joint torques [N·m] that move the handle, from the joint configuration q (J its
+        handle Jacobian), with the reference's velocity v_ref [m/s] and acceleration a_ref
+        [m/s²]: computed-torque feedforward without gravity (the servo compensates gravity
+        on its own) plus the joints' modelled friction.
+
+        q̇_d = J⁺·v_ref, q̈_d = J⁺·(a_ref − J̇·q̇_d) (J⁺ = Jᵀ(JJᵀ)⁻¹, the least-norm joint
+        motion; J̇·q̇_d is the handle's classical acceleration at (q, q̇_d, 0), from
+        Pinocchio), τ = rnea(q, q̇_d, q̈_d) on the zero-gravity model (with the patient's
+        arm when `arm`: M·q̈_d + C·q̇_d, the rotors' armature included) + b·q̇_d +
+        c·tanh(q̇_d/ε)."""
+        model, data = self._ff[bool(arm)]
+        JJt = J @ J.T
+        qd = J.T @ np.linalg.solve(JJt, np.asarray(v_ref, dtype=float))
+        zero = np.zeros(self.nv)
+        pin.forwardKinematics(model, data, q, qd, zero)
+        drift = pin.getFrameClassicalAcceleration(model, data, self.handle_id,
+                                                  pin.LOCAL_WORLD_ALIGNED).linear
+        qdd = J.T @ np.linalg.solve(JJt, np.asarray(a_ref, dtype=float) - drift)
+        tau = pin.rnea(model, data, q, qd, qdd)
+        return tau + self.viscous * qd + self.coulomb * np.tanh(qd / friction_v_eps_rad_s)
 
     # -------------------------------------------------------------------- gravity
     def gravity(self, q: np.ndarray) -> np.ndarray:
