@@ -17,6 +17,9 @@ or truncated, newer; read-only for the commands that record) is refused by every
 with one line on stderr naming it and the problem, exit code 2, and is left as it was;
 `report` and `export` only read, so they open a read-only file read-only.
 
+`assess spasticity --robot R --patient SPEC --json OUT.json [--db PATH [--record-as ID]]`
+measures spasticity with constant-velocity stretches (`game.assess`, `therapy.spasticity`).
+
 `check-config FILE.toml` checks a hardware description as an integrator would before a
 robot is connected (`device.can.check`): exit 0 when it can run, 2 with every reason.
 """
@@ -425,8 +428,8 @@ def calibrate_main(argv: list[str]) -> int:
 
 
 def export_main(argv: list[str]) -> int:
-    """`python main.py export --out FILE.csv [--deidentify] [--phases] [--db PATH]
-    [--patient ID]`."""
+    """`python main.py export --out FILE.csv [--deidentify] [--phases | --spasticity]
+    [--db PATH] [--patient ID]`."""
     p = argparse.ArgumentParser(prog="main.py export",
                                 description="Export the recorded trials as CSV")
     p.add_argument("--out", required=True, help="the export file: .csv")
@@ -437,19 +440,26 @@ def export_main(argv: list[str]) -> int:
     p.add_argument("--phases", action="store_true",
                    help="one row per movement phase of each trial (reaction time, "
                         "direction error, … per phase) instead of one per trial")
+    p.add_argument("--spasticity", action="store_true",
+                   help="one row per robot-measured spasticity test (threshold, gain and "
+                        "their intervals) instead of the trials")
     args = p.parse_args(argv)
+    if args.phases and args.spasticity:
+        p.error("--phases and --spasticity are different exports; give one")
     from therapy.export import export_trials
     from therapy.records import default_db_path
 
     try:
         n = export_trials(args.db or default_db_path(), args.out, args.deidentify,
-                          args.patient, phases=args.phases)
+                          args.patient, phases=args.phases, spasticity=args.spasticity)
     except db_errors() as exc:
         return refuse_db(exc, args.db or default_db_path())
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    print(f"wrote {n} {'movement phases' if args.phases else 'trials'} to {args.out}")
+    what = ("movement phases" if args.phases else "spasticity tests" if args.spasticity
+            else "trials")
+    print(f"wrote {n} {what} to {args.out}")
     return 0
 
 
@@ -492,6 +502,10 @@ def main(argv: list[str] | None = None) -> int:
         return calibrate_main(argv[1:])
     if argv and argv[0] == "export":
         return export_main(argv[1:])
+    if argv and argv[0] == "assess":
+        from game.assess import assess_main
+
+        return assess_main(argv[1:])
     if argv and argv[0] == "study":
         from game.study import study_main
 

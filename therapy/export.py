@@ -5,12 +5,14 @@ de-identified export is made, and writing the file atomically. It reads the data
 through the public methods of :class:`therapy.records.Records` (``list_patients``,
 ``get_patient``, ``sessions_for``, ``trials_for``) and never writes to it.
 
-``export_trials(db_path, out_path, deidentify=False, patient_id=None, phases=False)``
-writes one CSV row per trial (header first) and returns the number of rows written. With
-``phases=True`` it writes one row per movement phase of each trial instead
+``export_trials(db_path, out_path, deidentify=False, patient_id=None, phases=False,
+spasticity=False)`` writes one CSV row per trial (header first) and returns the number of
+rows written. With ``phases=True`` it writes one row per movement phase of each trial instead
 (``therapy.reaching``): the trial's columns up to ``success``, then the phase's index
 (``phase``, from 0) and every ``PHASE_COLUMNS`` measure as stored (the phase's name is a
 task's fixed phrase, ``PHASE_NAMES``; de-identified, any other becomes ``"other"``).
+With ``spasticity=True`` it writes one row per robot-measured spasticity test
+(``therapy.spasticity``) instead: the patient, the test, its robot and its fit.
 
 Identified export (``IDENTIFIED_COLUMNS``): the patient's id, display name and affected
 side, the session id and its start time as stored, the session's robot and mode, how it
@@ -101,6 +103,16 @@ PHASE_NAMES = (
     "return to the wrist", "wipe to the wrist", "wipe to the elbow", "wipe to the shoulder",
     "reach for the egg", "carry over the pan", "strike the rim",
 )
+#: the spasticity tests' columns (``spasticity=True``), after the patient's and the
+#: robot's: the fit as ``Records.spasticity_tests_for`` holds it
+SPASTICITY_FIELDS: tuple[str, ...] = (
+    "reflex", "threshold_m_s", "threshold_lo", "threshold_hi", "gain_ns_per_m", "gain_lo",
+    "gain_hi", "passive_n", "passive_damping_ns_per_m", "n_stretches")
+SPASTICITY_IDENTIFIED: tuple[str, ...] = (
+    "patient_id", "display_name", "affected_side", "session", "test", "created_at",
+    "robot") + SPASTICITY_FIELDS
+SPASTICITY_DEIDENTIFIED: tuple[str, ...] = (
+    "pseudonym", "affected_side", "test", "test_year", "robot") + SPASTICITY_FIELDS
 #: trial fields copied as they are (numbers), in column order, after "trial" and "success"
 _TRIAL_NUMBERS = ("t_start_s", "duration_s", "movement_time_s", "path_length_ratio",
                   "peak_speed_mps", "sparc", "ldlj", "velocity_peaks", "patient_work_j",
@@ -110,7 +122,7 @@ _TRIAL_NUMBERS = ("t_start_s", "duration_s", "movement_time_s", "path_length_rat
 #: own lists: device.robots.KNOWN_ROBOTS, game.tasks.TASKS, therapy.strategies.ASSIST_MODES;
 #: END_REASONS is therapy.records' own)
 ROBOTS = ("rehab3d", "exo5", "wrex5")
-MODES = ("game", "passive", "calibration")
+MODES = ("game", "passive", "calibration", "assessment")
 GAMES = ("shelves", "stove", "eating", "armwash", "eggs")
 ASSISTS = ("off", "assist", "resist", "channel", "error_aug", "aan")
 AFFECTED_SIDES = ("left", "right", "both", "unknown")
@@ -216,7 +228,8 @@ def _check_paths(db: Path, out: Path) -> None:
 
 
 def _collect(records: Records, patient_id: str | None, deidentify: bool,
-             phases: bool = False) -> tuple[tuple[str, ...], list[list[Any]]]:
+             phases: bool = False, spasticity: bool = False
+             ) -> tuple[tuple[str, ...], list[list[Any]]]:
     """The header and the rows of the export."""
     if patient_id is None:
         patients = records.list_patients(include_archived=True)
@@ -231,6 +244,8 @@ def _collect(records: Records, patient_id: str | None, deidentify: bool,
     names = _pseudonyms([p["id"] for p in patients]) if deidentify else {}
     if deidentify:  # row order must not follow the real ids' sorted order
         patients = sorted(patients, key=lambda p: names[p["id"]])
+    if spasticity:
+        return _collect_spasticity(records, patients, names, deidentify)
     rows: list[list[Any]] = []
     seq = 0
     for patient in patients:
@@ -268,6 +283,26 @@ def _collect(records: Records, patient_id: str | None, deidentify: bool,
     return columns, rows
 
 
+def _collect_spasticity(records: Records, patients: list[dict[str, Any]],
+                        names: dict[str, str], deidentify: bool
+                        ) -> tuple[tuple[str, ...], list[list[Any]]]:
+    """One row per spasticity test of the patients (in their order), oldest first."""
+    rows: list[list[Any]] = []
+    seq = 0
+    for patient in patients:
+        for t in records.spasticity_tests_for(patient["id"]):
+            seq += 1
+            fit = [int(t["reflex"]), *(t[k] for k in SPASTICITY_FIELDS[1:])]
+            if deidentify:
+                row = [names[patient["id"]], _code(patient["affected_side"], AFFECTED_SIDES),
+                       seq, _year(t["created_at"]), _code(t["robot"], ROBOTS), *fit]
+            else:
+                row = [patient["id"], patient["display_name"], patient["affected_side"],
+                       t["session_id"], t["id"], t["created_at"], t["robot"], *fit]
+            rows.append([_cell(v) for v in row])
+    return (SPASTICITY_DEIDENTIFIED if deidentify else SPASTICITY_IDENTIFIED), rows
+
+
 def _write_atomically(out: Path, header: tuple[str, ...], rows: list[list[Any]]) -> None:
     """Write the CSV to a temporary file next to ``out``, fsync it, then ``os.replace``."""
     fd, tmp_name = tempfile.mkstemp(dir=out.parent, prefix=f".{out.name}.", suffix=".tmp")
@@ -298,17 +333,23 @@ def _write_atomically(out: Path, header: tuple[str, ...], rows: list[list[Any]])
 
 def export_trials(db_path: str | os.PathLike[str], out_path: str | os.PathLike[str],
                   deidentify: bool = False, patient_id: str | None = None,
-                  phases: bool = False) -> int:
+                  phases: bool = False, spasticity: bool = False) -> int:
     """Export the trials of every patient (archived ones included), or of ``patient_id``
     only, from the records database ``db_path`` to the CSV file ``out_path``; returns the
-    number of rows written (trials, or with ``phases=True`` their movement phases).
+    number of rows written (trials, or with ``phases=True`` their movement phases, or with
+    ``spasticity=True`` the spasticity tests: ``SPASTICITY_IDENTIFIED`` /
+    ``SPASTICITY_DEIDENTIFIED`` columns, the test's date reduced to its year and its id to
+    a sequence when de-identified).
     ``deidentify=True`` writes the de-identified export (module docstring). Nothing is
     written when a ``ValueError`` is raised."""
     db, out = Path(db_path), Path(out_path)
     _check_paths(db, out)
     try:  # read-only is enough: the export never writes to the database
         with Records(db, readonly_ok=True) as records:
-            header, rows = _collect(records, patient_id, bool(deidentify), bool(phases))
+            if phases and spasticity:
+                raise ValueError("--phases and --spasticity are different exports; give one")
+            header, rows = _collect(records, patient_id, bool(deidentify), bool(phases),
+                                    bool(spasticity))
     except RecordsError as e:  # corrupt, foreign, newer database (its message names it)
         raise ValueError(f"cannot read records database: {e}") from e
     except sqlite3.DatabaseError as e:  # damage met while reading (past the open's check)

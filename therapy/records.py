@@ -228,6 +228,31 @@ MIGRATIONS: list[str] = [
     ALTER TABLE trials ADD COLUMN robot_work_j REAL;
     ALTER TABLE trials ADD COLUMN mean_patient_force_n REAL;
     """,
+    # 8: spasticity measured by the robot (``therapy.spasticity``): the fitted reflex
+    # threshold [m/s] (NULL: no measurable reflex) and gain [N·s/m] with their 95 %
+    # intervals, the passive resistance, and the stretches and protocol as JSON
+    """
+    CREATE TABLE spasticity_tests (
+        id INTEGER PRIMARY KEY,
+        patient_id TEXT NOT NULL REFERENCES patients(id),
+        session_id INTEGER REFERENCES sessions(id),
+        created_at TEXT NOT NULL,
+        robot TEXT NOT NULL,
+        reflex INTEGER NOT NULL CHECK (reflex IN (0, 1)),
+        threshold_m_s REAL CHECK (threshold_m_s IS NULL OR threshold_m_s >= 0),
+        threshold_lo REAL,
+        threshold_hi REAL,
+        gain_ns_per_m REAL NOT NULL,
+        gain_lo REAL NOT NULL,
+        gain_hi REAL NOT NULL,
+        passive_n REAL NOT NULL,
+        passive_damping_ns_per_m REAL NOT NULL,
+        n_stretches INTEGER NOT NULL CHECK (n_stretches >= 4),
+        stretches TEXT NOT NULL,
+        protocol TEXT NOT NULL
+    );
+    CREATE INDEX spasticity_tests_patient ON spasticity_tests(patient_id, created_at);
+    """,
 ]
 SCHEMA_VERSION = len(MIGRATIONS)
 
@@ -1180,6 +1205,80 @@ class Records:
             d = dict(zip(names, r, strict=True))
             d["tries_n"] = json.loads(d["tries_n"])
             d["at_full_scale"] = d["best_n"] >= d["full_scale_n"]
+            out.append(d)
+        return out
+
+    # -- spasticity tests ----------------------------------------------------------------
+    def add_spasticity_test(self, patient_id: str, robot: str, fit: Mapping[str, Any],
+                            stretches: Iterable[Mapping[str, Any]],
+                            protocol: Mapping[str, Any],
+                            session_id: int | None = None) -> int:
+        """Store a spasticity assessment (``therapy.spasticity``): its fit (the keys of
+        ``ReflexFit.to_dict()``: threshold and gain with 95 % intervals, passive force
+        and damping, ``reflex``), the stretches and the protocol. Validated before
+        writing: finite numbers, intervals in order, no threshold without a reflex."""
+        reflex = fit.get("reflex")
+        if reflex not in (True, False):
+            raise ValueError(f"spasticity fit 'reflex' must be true or false, got {reflex!r}")
+        vals: dict[str, float | None] = {}
+        for key in ("gain_ns_per_m", "passive_n", "passive_damping_ns_per_m"):
+            vals[key] = _finite(fit.get(key), f"spasticity fit {key}")
+        glo, ghi = (_finite(x, "spasticity fit gain_ci") for x in (fit.get("gain_ci") or
+                                                                   (None, None)))
+        if glo is None or ghi is None or glo > ghi:
+            raise ValueError(f"spasticity fit gain_ci must be [low, high], low <= high, got "
+                             f"{fit.get('gain_ci')!r}")
+        th = _finite(fit.get("threshold_m_s"), "spasticity fit threshold_m_s", optional=True)
+        tci = fit.get("threshold_ci")
+        if th is None:
+            if reflex or tci is not None:
+                raise ValueError("a spasticity fit without a threshold must have reflex "
+                                 "false and no threshold_ci")
+            tlo = thi = None
+        else:
+            if not reflex or th < 0:
+                raise ValueError(f"a spasticity threshold needs reflex true and >= 0 m/s, got "
+                                 f"{th!r} with reflex {reflex!r}")
+            tlo, thi = (_finite(x, "spasticity fit threshold_ci") for x in (tci or (None, None)))
+            if tlo is None or thi is None or tlo > thi:
+                raise ValueError(f"spasticity fit threshold_ci must be [low, high], got "
+                                 f"{tci!r}")
+        rows = [dict(r) for r in stretches]
+        n = _integer(fit.get("n_stretches"), "spasticity fit n_stretches", minimum=4)
+        rob = _text(robot, "robot", empty_ok=False)
+        with self._tx() as c:
+            pid = self._require_patient(patient_id)
+            if session_id is not None:
+                sid = self._require_session(session_id)
+                owner = c.execute("SELECT patient_id FROM sessions WHERE id = ?",
+                                  (sid,)).fetchone()[0]
+                if owner != pid:
+                    raise ValueError(f"session {sid} belongs to patient {owner!r}, "
+                                     f"not {pid!r}")
+            cur = c.execute(
+                "INSERT INTO spasticity_tests (patient_id, session_id, created_at, robot, "
+                "reflex, threshold_m_s, threshold_lo, threshold_hi, gain_ns_per_m, gain_lo, "
+                "gain_hi, passive_n, passive_damping_ns_per_m, n_stretches, stretches, "
+                "protocol) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                (pid, session_id, _now(), rob, int(bool(reflex)), th, tlo, thi,
+                 vals["gain_ns_per_m"], glo, ghi, vals["passive_n"],
+                 vals["passive_damping_ns_per_m"], n, _json(rows, "spasticity stretches"),
+                 _json(dict(protocol), "spasticity protocol")))
+        return int(cur.lastrowid or 0)
+
+    def spasticity_tests_for(self, patient_id: str) -> list[dict[str, Any]]:
+        """The patient's spasticity assessments, oldest first: dicts of the table's columns,
+        ``reflex`` a bool, ``stretches`` and ``protocol`` parsed."""
+        pid = self._require_patient(patient_id)
+        cur = self.conn.execute("SELECT * FROM spasticity_tests WHERE patient_id = ? "
+                                "ORDER BY created_at, id", (pid,))
+        names = [c[0] for c in cur.description]
+        out = []
+        for r in cur.fetchall():
+            d = dict(zip(names, r, strict=True))
+            d["reflex"] = bool(d["reflex"])
+            d["stretches"] = json.loads(d["stretches"])
+            d["protocol"] = json.loads(d["protocol"])
             out.append(d)
         return out
 

@@ -111,7 +111,8 @@ REPORT_NAMES: dict[str, dict[str, str]] = {
     "mode": {"off": "no robot help", "none": "no robot help", "assist": "assist",
              "resist": "resist", "channel": "guide channel",
              "error_aug": "error augmentation", "aan": "assist as needed",
-             "passive": "passive motion", "calibration": "calibration", "game": "game"},
+             "passive": "passive motion", "calibration": "calibration", "game": "game",
+             "assessment": "assessment"},
     "end": {"completed": "completed", "ended_by_therapist": "ended early",
             "interrupted": "interrupted", "open": "not ended"},
     "stop": {"protective_stop": "protective stop", "estop": "emergency stop",
@@ -120,7 +121,7 @@ REPORT_NAMES: dict[str, dict[str, str]] = {
 
 #: session modes that are no game play (no score, no trials of a task): never points of
 #: the game trends
-NON_TREND_MODES = ("calibration", "passive")
+NON_TREND_MODES = ("calibration", "passive", "assessment")
 #: the colours of the game trends' lines (task and level), in order of first appearance;
 #: the measurement trends (workspace, grip) are dark grey
 LINE_COLOURS = ("tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple",
@@ -243,12 +244,14 @@ def session_summaries(records: Records, patient_id: str) -> list[dict[str, Any]]
     score and successes as ints), ``workspace_volume_m3`` (its latest calibration with a
     positive volume, else None) and ``workspace_source`` ("calibration" or "none"),
     ``grip_best_n``, ``grip_tries_n``, ``grip_full_scale_n``, ``grip_at_full_scale`` (its
-    latest grip test; None / [] without one), ``stops`` ({device stop type: count}).
+    latest grip test; None / [] without one), ``stops`` ({device stop type: count}),
+    ``spasticity`` (its latest spasticity test, ``Records.spasticity_tests_for``, or None).
     Unknown patient: ``ValueError``."""
     try:
         sessions = records.sessions_for(patient_id)
         calibrations = records.calibrations_for(patient_id)
         grips = records.grip_tests_for(patient_id)
+        spasticity = records.spasticity_tests_for(patient_id)
     except LookupError as e:
         raise ValueError(f"unknown patient {patient_id!r}") from e
     index_of = {s["id"]: i for i, s in enumerate(sessions)}
@@ -263,6 +266,11 @@ def session_summaries(records: Records, patient_id: str) -> list[dict[str, Any]]
         i = _owner_index(g, sessions, index_of)
         if i is not None:
             grip_of[i] = g
+    spast_of: dict[int, dict[str, Any]] = {}
+    for t in spasticity:
+        i = _owner_index(t, sessions, index_of)
+        if i is not None:
+            spast_of[i] = t
     out: list[dict[str, Any]] = []
     for i, s in enumerate(sessions):
         trials = records.trials_for(s["id"])
@@ -301,6 +309,7 @@ def session_summaries(records: Records, patient_id: str) -> list[dict[str, Any]]
             "grip_full_scale_n": None if grip is None else float(grip["full_scale_n"]),
             "grip_at_full_scale": bool(grip and grip["at_full_scale"]),
             "stops": _stops(records, s["id"]),
+            "spasticity": spast_of.get(i),
         })
     return out
 
@@ -649,7 +658,69 @@ def measure_sections(summaries: list[dict[str, Any]], norms: Norms | None
     else:
         out.append(("Grip test", [measure_line(GRIP.key, None, value_text="not measured",
                                                note="no grip test recorded")]))
+    points = spasticity_points(summaries)
+    if points:
+        s, t = points[-1]["session"], points[-1]["test"]
+        out.append((f"Spasticity (robot-measured): session #{s['index'] + 1} ({s['date']}, "
+                    f"{t['robot']}), {t['n_stretches']} stretches",
+                    [spasticity_line(t)]))
     return out
+
+
+def spasticity_line(test: Mapping[str, Any]) -> str:
+    """A spasticity test in one line: the reflex threshold and gain with their 95 %
+    intervals, or that no reflex was measurable, and the passive resistance."""
+    passive = (f"passive resistance {round(test['passive_n'], 1) + 0.0:.1f} N + "
+               f"{test['passive_damping_ns_per_m']:.1f} N·s/m × speed")
+    if test["reflex"]:
+        return (f"Stretch reflex from {test['threshold_m_s']:.2f} m/s (95 % CI "
+                f"{test['threshold_lo']:.2f} … {test['threshold_hi']:.2f}), gain "
+                f"{test['gain_ns_per_m']:.1f} N·s/m (95 % CI {test['gain_lo']:.1f} … "
+                f"{test['gain_hi']:.1f}): the arm resists a stretch faster than the "
+                f"threshold by that much more per m/s; {passive}")
+    return (f"No measurable stretch reflex (gain {test['gain_ns_per_m']:.1f} N·s/m, 95 % CI "
+            f"{test['gain_lo']:.1f} … {test['gain_hi']:.1f}, reaches zero); {passive}")
+
+
+def spasticity_points(summaries: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """The spasticity trend's points: per session with a spasticity test (its latest),
+    in session order, ``x`` (the session number), ``session`` (its summary) and ``test``
+    (the stored test)."""
+    return [{"x": int(s["index"]) + 1, "session": s, "test": s["spasticity"]}
+            for s in summaries if s.get("spasticity") is not None]
+
+
+def draw_spasticity(ax_gain: Any, ax_threshold: Any, summaries: list[dict[str, Any]]
+                    ) -> None:
+    """The spasticity trend: the reflex gain [N·s/m] and threshold [m/s] per test with
+    their 95 % intervals as error bars (a test without a measurable reflex: its gain's
+    interval, drawn hollow, and no threshold)."""
+    pts = spasticity_points(summaries)
+    for ax, key, lo, hi, title, unit in (
+            (ax_gain, "gain_ns_per_m", "gain_lo", "gain_hi",
+             "Stretch-reflex gain (robot-measured)", "N·s/m"),
+            (ax_threshold, "threshold_m_s", "threshold_lo", "threshold_hi",
+             "Stretch-reflex velocity threshold (robot-measured)", "m/s")):
+        ax.set_title(title, fontsize=10)
+        ax.set_ylabel(unit)
+        ax.set_xlabel("session")
+        ax.grid(True, alpha=0.3)
+        shown = [p for p in pts if p["test"][key] is not None]
+        for p in shown:
+            t = p["test"]
+            ax.errorbar([p["x"]], [t[key]], yerr=[[t[key] - t[lo]], [t[hi] - t[key]]],
+                        fmt="o", color=MEASURED_COLOUR, capsize=3,
+                        mfc=MEASURED_COLOUR if t["reflex"] else "white")
+        if len(shown) > 1:
+            ax.plot([p["x"] for p in shown], [p["test"][key] for p in shown],
+                    color=MEASURED_COLOUR, lw=1, zorder=0)
+        if not shown:
+            ax.text(0.5, 0.5, "no measurable reflex" if pts else "no data",
+                    transform=ax.transAxes, ha="center", va="center")
+        xs = [p["x"] for p in pts] or [1]
+        ax.set_xlim(min(xs) - 0.5, max(xs) + 0.5)
+        ax.set_xticks(sorted(set(xs)))
+        ax.set_ylim(bottom=0.0)
 
 
 def _session_words(s: dict[str, Any]) -> str:
@@ -907,6 +978,15 @@ def build_report(db_path: str | Path, patient_id: str, out_path: str | Path,
                     pdf.savefig(fig)
                     plt.close(fig)
 
+                if spasticity_points(summaries):
+                    fig, axs = plt.subplots(2, 1, figsize=(8.27, 11.69))
+                    fig.suptitle(f"{header}\nSpasticity measured by the robot: "
+                                 f"constant-velocity stretches, 95 % intervals", fontsize=11)
+                    draw_spasticity(axs[0], axs[1], summaries)
+                    fig.tight_layout(rect=(0, 0, 1, 0.93))
+                    pdf.savefig(fig)
+                    plt.close(fig)
+
                 fig, axs = plt.subplots(2, 1, figsize=(8.27, 11.69))
                 fig.suptitle(header, fontsize=11)
                 _draw_paths(axs[0], axs[1], records, latest, "session")
@@ -926,11 +1006,16 @@ def build_report(db_path: str | Path, patient_id: str, out_path: str | Path,
         else:
             table_h = max(2.5, 1.3 + 0.3 * n_rows)
             text_h = 0.2 * len(measures) + 0.4
-            fig = plt.figure(figsize=(10, 16 + text_h + table_h))
-            grid = fig.add_gridspec(6, 2, height_ratios=(3, 3, 3, text_h, 4.5, table_h))
+            spast_h = 3.0 if spasticity_points(summaries) else 0.0
+            fig = plt.figure(figsize=(10, 16 + text_h + table_h + spast_h))
+            grid = fig.add_gridspec(7, 2, height_ratios=(3, 3, 3, spast_h or 1e-6, text_h,
+                                                         4.5, table_h))
             trend_axes = [fig.add_subplot(grid[r, c]) for r in range(3) for c in range(2)]
             _draw_trends(trend_axes, summaries, norms=norms)
-            text_ax = fig.add_subplot(grid[3, :])
+            if spast_h:
+                draw_spasticity(fig.add_subplot(grid[3, 0]), fig.add_subplot(grid[3, 1]),
+                                summaries)
+            text_ax = fig.add_subplot(grid[4, :])
             text_ax.set_axis_off()
             step = 1.0 / max(1, len(measures))
             for i, (text, style) in enumerate(measures):
@@ -942,9 +1027,9 @@ def build_report(db_path: str | Path, patient_id: str, out_path: str | Path,
                                  color="0.3" if style == "note" else "black")
             text_ax.set_title("The latest values, each against the healthy range",
                               fontsize=10)
-            _draw_paths(fig.add_subplot(grid[4, 0]), fig.add_subplot(grid[4, 1]),
+            _draw_paths(fig.add_subplot(grid[5, 0]), fig.add_subplot(grid[5, 1]),
                         records, latest, "session")
-            _draw_table(fig.add_subplot(grid[5, :]), summaries)
+            _draw_table(fig.add_subplot(grid[6, :]), summaries)
             fig.suptitle(f"{header}\n{trends_title}", fontsize=12)
             fig.tight_layout(rect=(0, 0, 1, 1.0 - 1.1 / fig.get_figheight()))
             _figure_legend(fig, summaries, norms, _below_title(fig))

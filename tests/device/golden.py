@@ -47,8 +47,9 @@ from therapy.virtual_patient import VirtualPatient, preset
 from therapy.workspace import default_workspace
 
 GOLDEN_DIR = Path(__file__).resolve().parent / "golden"
-#: the commit whose code the files were recorded from (before the speed work)
-RECORDED_AT = "0b26e6520d943407e12ab40622e2ef89cad2370a"
+#: the commit whose code the files were recorded from (re-recorded when the servo began
+#: rendering a refresh under 0.25 N without a cross-fade, `device.servo.FADE_MIN_STEP_N`)
+RECORDED_AT = "b8dd7aa40b1cf24c192c68a95032e539b329e1e3"
 ROBOTS = ("rehab3d", "exo5", "wrex5")
 DURATION_S = 10.0
 SEED = 11
