@@ -107,7 +107,7 @@ PHASE_NAMES = (
 #: robot's: the fit as ``Records.spasticity_tests_for`` holds it
 SPASTICITY_FIELDS: tuple[str, ...] = (
     "reflex", "threshold_m_s", "threshold_lo", "threshold_hi", "gain_ns_per_m", "gain_lo",
-    "gain_hi", "passive_n", "passive_damping_ns_per_m", "n_stretches")
+    "gain_hi", "passive_n", "passive_damping_ns_per_m", "n_stretches", "p_value")
 SPASTICITY_IDENTIFIED: tuple[str, ...] = (
     "patient_id", "display_name", "affected_side", "session", "test", "created_at",
     "robot") + SPASTICITY_FIELDS

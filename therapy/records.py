@@ -230,7 +230,8 @@ MIGRATIONS: list[str] = [
     """,
     # 8: spasticity measured by the robot (``therapy.spasticity``): the fitted reflex
     # threshold [m/s] (NULL: no measurable reflex) and gain [N·s/m] with their 95 %
-    # intervals, the passive resistance, and the stretches and protocol as JSON
+    # intervals, the reflex test's p-value, the passive resistance, and the stretches and
+    # protocol as JSON
     """
     CREATE TABLE spasticity_tests (
         id INTEGER PRIMARY KEY,
@@ -248,6 +249,7 @@ MIGRATIONS: list[str] = [
         passive_n REAL NOT NULL,
         passive_damping_ns_per_m REAL NOT NULL,
         n_stretches INTEGER NOT NULL CHECK (n_stretches >= 4),
+        p_value REAL CHECK (p_value IS NULL OR (p_value >= 0 AND p_value <= 1)),
         stretches TEXT NOT NULL,
         protocol TEXT NOT NULL
     );
@@ -1245,6 +1247,9 @@ class Records:
                                  f"{tci!r}")
         rows = [dict(r) for r in stretches]
         n = _integer(fit.get("n_stretches"), "spasticity fit n_stretches", minimum=4)
+        pv = _finite(fit.get("p_value"), "spasticity fit p_value", optional=True)
+        if pv is not None and not 0.0 <= pv <= 1.0:
+            raise ValueError(f"spasticity fit p_value must lie in [0, 1], got {pv!r}")
         rob = _text(robot, "robot", empty_ok=False)
         with self._tx() as c:
             pid = self._require_patient(patient_id)
@@ -1258,11 +1263,12 @@ class Records:
             cur = c.execute(
                 "INSERT INTO spasticity_tests (patient_id, session_id, created_at, robot, "
                 "reflex, threshold_m_s, threshold_lo, threshold_hi, gain_ns_per_m, gain_lo, "
-                "gain_hi, passive_n, passive_damping_ns_per_m, n_stretches, stretches, "
-                "protocol) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                "gain_hi, passive_n, passive_damping_ns_per_m, n_stretches, p_value, "
+                "stretches, protocol) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, "
+                "?)",
                 (pid, session_id, _now(), rob, int(bool(reflex)), th, tlo, thi,
                  vals["gain_ns_per_m"], glo, ghi, vals["passive_n"],
-                 vals["passive_damping_ns_per_m"], n, _json(rows, "spasticity stretches"),
+                 vals["passive_damping_ns_per_m"], n, pv, _json(rows, "spasticity stretches"),
                  _json(dict(protocol), "spasticity protocol")))
         return int(cur.lastrowid or 0)
 

@@ -29,8 +29,12 @@ resists the stretch, it never helps it); v_th minimises the residual
 (a grid over the speeds' range, then a bounded scalar search). The 95 % confidence
 intervals come from a stratified bootstrap (stretches resampled with replacement within
 each speed, `n_boot` times, with the session's seeded generator): they show the
-stretch-to-stretch repeatability, not the model's bias. A gain whose interval reaches
-zero is "no measurable reflex", and then no threshold is reported.
+stretch-to-stretch repeatability, not the model's bias. Whether there is a reflex at all
+is a test (`fit_reflex`): does the hinge explain the forces better than the passive line
+alone, beyond what fitting a hinge to noise does (p < 0.05, a residual bootstrap that
+repeats the threshold search)? Without one ("no measurable reflex") no threshold is
+reported, the gain is 0 with its one-sided 97.5 % bound, and the passive part is the
+line's.
 
 The assessment sees only what the robot sees: the `HandState` (positions, velocities, the
 handle's force sensor), never the virtual patient's parameters — the same code measures a
@@ -80,8 +84,10 @@ MIN_LENGTH_M = 0.08
 BOX_MARGIN_M = 0.02
 #: The least window [s] a stretch must have measured to enter the fit.
 MIN_WINDOW_S = 0.05
-#: Bootstrap resamples for the confidence intervals, and the threshold grid's points.
+#: Bootstrap resamples for the confidence intervals and the reflex test, the test's
+#: level, and the threshold grid's points.
 N_BOOT = 1000
+REFLEX_ALPHA = 0.05
 GRID_POINTS = 241
 SAMPLE_TICKS = 10
 
@@ -228,6 +234,8 @@ class ReflexFit:
     residual_sd_n: float
     n_stretches: int
     reflex: bool
+    #: the test's p-value: the hinge's gain over the passive line alone, under the line
+    p_value: float = 1.0
 
     def to_dict(self) -> dict[str, Any]:
         def r(x: float | None, n: int = 4) -> float | None:
@@ -242,7 +250,7 @@ class ReflexFit:
                     r(self.passive_damping_ns_per_m),
                 "passive_damping_ci": ci(self.passive_damping_ci),
                 "residual_sd_n": r(self.residual_sd_n), "n_stretches": self.n_stretches,
-                "reflex": self.reflex}
+                "reflex": self.reflex, "p_value": r(self.p_value)}
 
     def predict(self, v: np.ndarray) -> np.ndarray:
         """The fitted force [N] at speeds v [m/s] (the passive part alone without a reflex)."""
@@ -290,11 +298,19 @@ def _best(v: np.ndarray, f: np.ndarray, w: np.ndarray, lo: float, hi: float,
 
 def fit_reflex(speeds_m_s: np.ndarray, forces_n: np.ndarray, rng: np.random.Generator,
                n_boot: int = N_BOOT) -> ReflexFit:
-    """Fit F = c + b_p·v + G·max(0, v − v_th) to stretches (mean speed [m/s], mean
-    resisting force [N] each), v_th between the second slowest and the second fastest
-    distinct speed; 95 % percentile intervals from `n_boot` stratified bootstrap
-    resamples (within each commanded-speed group: the speeds rounded to 1 cm/s).
-    Refused (`ValueError`) with fewer than 4 distinct speeds."""
+    """Fit F = c + b_p·v + G·max(0, v − v_th) (G ≥ 0) to stretches (mean speed [m/s],
+    mean resisting force [N] each), v_th between the second slowest and the second
+    fastest distinct speed.
+
+    Whether there is a reflex is a test of the hinge against the passive line alone
+    (F = c + b_p·v): the drop of the residual sum of squares, against its distribution
+    under the passive line (a residual bootstrap of `n_boot` data sets, the threshold
+    searched in each as in the data, so the search's own gain is priced in); a reflex
+    when p < REFLEX_ALPHA. The 95 % intervals are percentiles of `n_boot` stratified
+    bootstrap refits (stretches resampled within each commanded-speed group: the speeds
+    rounded to 1 cm/s). Without a reflex the gain is 0, its interval [0, the 97.5 %
+    bound], the passive part the line's. Refused (`ValueError`) with fewer than 4
+    distinct speeds."""
     v = np.asarray(speeds_m_s, dtype=float)
     f = np.asarray(forces_n, dtype=float)
     if v.shape != f.shape or v.ndim != 1 or not (np.all(np.isfinite(v))
@@ -309,25 +325,46 @@ def fit_reflex(speeds_m_s: np.ndarray, forces_n: np.ndarray, rng: np.random.Gene
     hi = float(v[groups == levels[-2]].mean())
     ones = np.ones_like(v)
     vth, coef, sse = _best(v, f, ones, lo, hi, refine=True)
-    dof = max(1, len(v) - 4)
+    c0, b0 = _passive_only(v, f, ones)
+    res0 = f - c0 - b0 * v
+    drop = float(res0 @ res0) - sse
+    # the test: how often the passive line plus resampled residuals drops as much
+    null = np.empty(n_boot)
+    for k in range(n_boot):
+        fk = c0 + b0 * v + rng.choice(res0, size=len(v), replace=True)
+        ck, bk = _passive_only(v, fk, ones)
+        rk = fk - ck - bk * v
+        null[k] = float(rk @ rk) - _best(v, fk, ones, lo, hi, refine=False)[2]
+    p_value = (1.0 + float(np.sum(null >= drop - 1e-12))) / (n_boot + 1.0)
     members = [np.flatnonzero(groups == g) for g in levels]
-    boot = np.empty((n_boot, 4))
+    boot = np.empty((n_boot, 6))
     for k in range(n_boot):
         w = np.zeros_like(v)
         for idx in members:
             np.add.at(w, rng.choice(idx, size=len(idx), replace=True), 1.0)
         x, c, _ = _best(v, f, w, lo, hi, refine=False)
-        boot[k] = (x, *c)
+        boot[k] = (x, *c, *_passive_only(v, f, w))
     q = np.percentile(boot, [2.5, 97.5], axis=0)
-    gain_ci = (float(q[0, 3]), float(q[1, 3]))
-    reflex = gain_ci[0] > 0.0
+    if p_value >= REFLEX_ALPHA:  # no measurable reflex: the passive line
+        return ReflexFit(None, None, 0.0, (0.0, float(q[1, 3])), c0, b0,
+                         (float(q[0, 5]), float(q[1, 5])),
+                         math.sqrt(float(res0 @ res0) / max(1, len(v) - 2)), len(v), False,
+                         p_value)
     return ReflexFit(
-        threshold_m_s=vth if reflex else None,
-        threshold_ci=(float(q[0, 0]), float(q[1, 0])) if reflex else None,
-        gain_ns_per_m=float(coef[2]), gain_ci=gain_ci, passive_n=float(coef[0]),
-        passive_damping_ns_per_m=float(coef[1]),
+        threshold_m_s=vth, threshold_ci=(float(q[0, 0]), float(q[1, 0])),
+        gain_ns_per_m=float(coef[2]), gain_ci=(float(q[0, 3]), float(q[1, 3])),
+        passive_n=float(coef[0]), passive_damping_ns_per_m=float(coef[1]),
         passive_damping_ci=(float(q[0, 2]), float(q[1, 2])),
-        residual_sd_n=math.sqrt(sse / dof), n_stretches=len(v), reflex=reflex)
+        residual_sd_n=math.sqrt(sse / max(1, len(v) - 4)), n_stretches=len(v), reflex=True,
+        p_value=p_value)
+
+
+def _passive_only(v: np.ndarray, f: np.ndarray, w: np.ndarray) -> tuple[float, float]:
+    """Weighted least squares of F = c + b·v (no reflex): (c [N], b [N·s/m])."""
+    X = np.stack([np.ones_like(v), v], axis=1)
+    Xw = X * w[:, None]
+    c, b = np.linalg.solve(Xw.T @ X, Xw.T @ f)
+    return float(c), float(b)
 
 
 # ------------------------------------------------------------------------------- run
@@ -425,9 +462,10 @@ class AssessmentRun:
         return len(self._records), len(self.plan)
 
     # ------------------------------------------------------------------------ stepping
-    def _event(self, kind: str, detail: str = "") -> None:
-        self.events.append({"t": round(self.hand.t - self.t0, 4), "type": kind,
-                            "detail": detail})
+    def _event(self, kind: str, detail: str = "", t: float | None = None) -> None:
+        """An event at servo time t [s] (default: the last tick's), in assessment time."""
+        t = self.hand.t if t is None else t
+        self.events.append({"t": round(t - self.t0, 4), "type": kind, "detail": detail})
 
     def step(self, ticks: int) -> None:
         """Advance the device by `ticks` servo ticks (fewer if the run ends first)."""
@@ -566,8 +604,8 @@ class AssessmentRun:
             elif self._under_since is None:
                 self._under_since = tr
             elif tr - self._under_since >= RELEASE_CONFIRM_S - 1e-9:
-                self._t_release = self._under_since
-                self._event("release", f"force back under {self.limit:g} N")
+                self._t_release = self._under_since  # the release is that run's first tick
+                self._event("release", f"force back under {self.limit:g} N", self._t_release)
                 self._phase = "waiting"
         elif self._phase == "waiting":
             if f > self.limit:

@@ -46,7 +46,7 @@ def synthetic(gain: float, threshold: float, noise_n: float, seed: int,
 def test_the_fit_recovers_a_noiseless_hinge_exactly(gain, threshold):
     v, f = synthetic(gain, threshold, 0.0, 0)
     fit = fit_reflex(v, f, np.random.default_rng(0), n_boot=50)
-    assert fit.reflex
+    assert fit.reflex and fit.p_value == pytest.approx(1 / 51)
     assert fit.threshold_m_s == pytest.approx(threshold, rel=1e-4)
     assert fit.gain_ns_per_m == pytest.approx(gain, rel=1e-4)
     assert fit.passive_n == pytest.approx(0.4, abs=1e-4)
@@ -57,14 +57,22 @@ def test_the_fit_recovers_a_noiseless_hinge_exactly(gain, threshold):
 
 
 def test_without_a_reflex_the_gain_is_zero_and_its_interval_reaches_zero():
-    """Passive resistance only, with 0.2 N of noise per stretch, over 10 seeds: never a
-    reflex, the gain's interval always reaches zero, the passive damping recovered."""
-    for seed in range(10):
+    """Passive resistance only, 0.2 N of noise per stretch, 20 seeds: the test at 5 %
+    finds a reflex in at most 3 (P(X ≥ 4) = 1.6 % for Binomial(20, 0.05)); without one
+    the gain is 0, its interval starts at 0, and the passive line is recovered."""
+    found = 0
+    for seed in range(20):
         v, f = synthetic(0.0, 0.2, 0.2, seed)
         fit = fit_reflex(v, f, np.random.default_rng(seed), n_boot=300)
-        assert not fit.reflex and fit.threshold_m_s is None and fit.threshold_ci is None
-        assert fit.gain_ci[0] == 0.0 and fit.gain_ns_per_m >= 0.0
-        assert fit.passive_damping_ns_per_m == pytest.approx(20.0, abs=2.0)
+        if fit.reflex:
+            found += 1
+            continue
+        assert fit.threshold_m_s is None and fit.threshold_ci is None
+        assert fit.gain_ns_per_m == 0.0 and fit.gain_ci[0] == 0.0 <= fit.gain_ci[1]
+        assert fit.p_value >= 0.05
+        # the line's slope from 24 stretches over 0.03–0.65 m/s: SD 0.2/(0.22·√24) ≈ 0.19
+        assert fit.passive_damping_ns_per_m == pytest.approx(20.0, abs=0.8)
+    assert found <= 3
 
 
 def test_the_bootstrap_interval_covers_the_truth_under_noise():
