@@ -38,6 +38,7 @@ from typing import Any
 import pygame
 import pygame_gui
 
+from game.assess_scene import AssessScene
 from game.assets import ASSETS_DIR, Assets
 from game.menu import (
     CalibrationScene,
@@ -251,7 +252,7 @@ class App:
             [TitleScene(self), TodayScene(self), PatientScene(self), GameScene(self),
              PlayScene(self), PassiveScene(self), ResultsScene(self), PinScene(self),
              TherapistScene(self), PatientEditScene(self), SettingsScene(self),
-             PlanScene(self), CalibrationScene(self), ReportScene(self),
+             PlanScene(self), CalibrationScene(self), AssessScene(self), ReportScene(self),
              SessionResultsScene(self)],
             "title", unlocked=lambda: self.unlocked, on_error=self.report_db_error)
         self.running = True

@@ -585,8 +585,9 @@ class TherapistScene(FormScene):
     #: the selected patient's actions, in reading order (down the first column)
     ACTIONS = (("start", "Start session"), ("edit", "Edit patient"),
                ("settings", "Task settings"), ("plan", "Session plan"),
-               ("calibrate", "Calibrate workspace"), ("report", "Progress report"),
-               ("results", "Session results"), ("archive", "Archive / restore"))
+               ("calibrate", "Calibrate workspace"), ("assess", "Spasticity test"),
+               ("report", "Progress report"), ("results", "Session results"),
+               ("archive", "Archive / restore"))
 
     def enter(self, payload: dict[str, Any]) -> None:
         self.show_archived = bool(payload.get("show_archived", False))
@@ -685,7 +686,7 @@ class TherapistScene(FormScene):
             self.app.unlocked = False  # the patient's side takes over, the menu locks
             return Transition("title")
         to = {"edit": "patient_edit", "settings": "settings", "plan": "plan",
-              "calibrate": "calibration", "report": "report",
+              "calibrate": "calibration", "assess": "assessment", "report": "report",
               "results": "session_results"}[key]
         return Transition(to, {"patient_id": pid})
 
@@ -1641,14 +1642,16 @@ class ReportScene(FormScene):
                     pygame.Rect(w - 4 * bw - 80, h - 80, bw, 60))
         self.button("pdf", "Save PDF", pygame.Rect(w - 2 * bw - 40, h - 80, bw, 60))
         self.button("back", "Back", pygame.Rect(w - bw - 20, h - 80, bw, 60))
+        # the status line ("Saved …") above the buttons, never under them
+        self.status_rect = pygame.Rect(40, h - 114, max(0, w - 80), 30)
         if self.view == "plots":
             from game.render.report_view import report_surface
             from therapy.reports import report_image
 
-            rgb = report_image(self.app.db_path, self.pid, (w - 40, h - 190))
+            rgb = report_image(self.app.db_path, self.pid, (w - 40, h - 230))
             self.image = report_surface(rgb)
             return
-        self.pages = self._pages(pygame.Rect(40, 84, w - 80, h - 84 - 100))
+        self.pages = self._pages(pygame.Rect(40, 84, w - 80, h - 84 - 134))
         self.page = min(self.page, len(self.pages) - 1)
         if len(self.pages) > 1:
             self.button("page", f"Page {self.page + 1} of {len(self.pages)} ›",

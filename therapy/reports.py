@@ -673,8 +673,8 @@ def spasticity_line(test: Mapping[str, Any]) -> str:
     passive = (f"passive resistance {round(test['passive_n'], 1) + 0.0:.1f} N + "
                f"{test['passive_damping_ns_per_m']:.1f} N·s/m × speed")
     if test["reflex"]:
-        return (f"Stretch reflex from {test['threshold_m_s']:.2f} m/s (95 % CI "
-                f"{test['threshold_lo']:.2f} … {test['threshold_hi']:.2f}), gain "
+        return (f"Stretch reflex from {test['threshold_m_s']:.3f} m/s (95 % CI "
+                f"{test['threshold_lo']:.3f} … {test['threshold_hi']:.3f}), gain "
                 f"{test['gain_ns_per_m']:.1f} N·s/m (95 % CI {test['gain_lo']:.1f} … "
                 f"{test['gain_hi']:.1f}): the arm resists a stretch faster than the "
                 f"threshold by that much more per m/s; {passive}")

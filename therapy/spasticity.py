@@ -457,6 +457,12 @@ class AssessmentRun:
         return float(np.linalg.norm(self.hand.force))
 
     @property
+    def activity(self) -> str:
+        """What the robot is doing: "approach" (to the first start), "stretch", "rest"
+        (at either end), "return" (to the start), "held", "waiting" or "ended"."""
+        return {"rest_end": "rest"}.get(self._phase, self._phase)
+
+    @property
     def progress(self) -> tuple[int, int]:
         """(stretches measured, stretches in the protocol)."""
         return len(self._records), len(self.plan)
