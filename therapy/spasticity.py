@@ -90,6 +90,8 @@ N_BOOT = 1000
 REFLEX_ALPHA = 0.05
 GRID_POINTS = 241
 SAMPLE_TICKS = 10
+#: the spawn key of the fit's random stream (bootstrap and test) under the session's seed
+FIT_STREAM = 1
 
 
 @dataclass(frozen=True)
@@ -416,7 +418,9 @@ class AssessmentRun:
         self.safety = safety = safety or SafetyConfig()
         self.robot = driver.robot
         self.plan = stretch_plan(params, self.robot, safety)
-        self.rng = np.random.default_rng(seed)
+        # the fit's own stream of the session's seed (the virtual patient draws from
+        # default_rng(seed) itself): SeedSequence([seed, FIT_STREAM]), independent of it
+        self.rng = np.random.default_rng(np.random.SeedSequence([seed, FIT_STREAM]))
         self.limit = params.force_limit_n
         self.sample_ticks = sample_ticks
         self.events: list[dict[str, Any]] = []
