@@ -598,7 +598,8 @@ class TrackingFeedforward(Field):
 
     At servo time t the reference has velocity v(t) = v + a·s + ½·j·s² [m/s] and
     acceleration a(t) = a + j·s [m/s²], s = clip(t − t_ref_s, 0, horizon_s) (extrapolated
-    between the game's refreshes, then held); the servo renders
+    between the game's refreshes; past the horizon the velocity holds and the
+    acceleration is zero, so a stalled game leaves no open-loop push); the servo renders
     `Robot.tracking_feedforward(q, J, v(t), a(t), arm)`: M·q̈_d + C·q̇_d + friction(q̇_d)
     for the least-norm joint motion that moves the handle so, with the patient's arm's
     inertia when `arm`. The tracking spring then corrects only what the model misses. A
@@ -636,13 +637,17 @@ class TrackingFeedforward(Field):
         return (0.0, 0.0, 0.0)
 
     def reference(self, t: float) -> tuple[Vec, Vec]:
-        """The reference's (velocity [m/s], acceleration [m/s²]) at servo time t [s]."""
+        """The reference's (velocity [m/s], acceleration [m/s²]) at servo time t [s]; past
+        the horizon (no refresh came) the velocity holds and the acceleration is zero, as
+        the tracking spring's target then moves on at constant velocity."""
         s = min(max(t - self.t_ref_s, 0.0), self.horizon_s)
         (vx, vy, vz), (ax, ay, az), (jx, jy, jz) = (self.velocity_m_s, self.accel_m_s2,
                                                     self.jerk_m_s3)
         h = 0.5 * s * s
-        return ((vx + ax * s + jx * h, vy + ay * s + jy * h, vz + az * s + jz * h),
-                (ax + jx * s, ay + jy * s, az + jz * s))
+        v = (vx + ax * s + jx * h, vy + ay * s + jy * h, vz + az * s + jz * h)
+        if t - self.t_ref_s > self.horizon_s:
+            return v, (0.0, 0.0, 0.0)
+        return v, (ax + jx * s, ay + jy * s, az + jz * s)
 
     def pack(self) -> list[float]:
         return [*self.velocity_m_s, *self.accel_m_s2, *self.jerk_m_s3, self.t_ref_s,

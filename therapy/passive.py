@@ -169,7 +169,7 @@ def reference_feedforward(v_ref: np.ndarray, a_ref: np.ndarray, a_next: np.ndarr
     servo extrapolates in between), with the patient's arm's inertia. The servo turns it
     into M·q̈_d + C·q̇_d + the joints' friction (`Robot.tracking_feedforward`); without
     it the Coulomb friction alone (0.3 N·m per joint on rehab3d) leaves the elbow 0.5°
-    behind the reference, and the inertia another 0.25° at a square's corners."""
+    behind the reference (README, "Tracking on every path", for what the whole does)."""
     jerk = (np.asarray(a_next) - np.asarray(a_ref)) / REFRESH_S
     return TrackingFeedforward(tuple(v_ref.tolist()), tuple(a_ref.tolist()),
                                tuple(jerk.tolist()), t, horizon_s=2 * REFRESH_S, arm=True)

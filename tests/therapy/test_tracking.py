@@ -91,7 +91,8 @@ def test_the_feedforward_is_data_checked_and_packed():
     v, a = ff.reference(2.01)
     assert v == pytest.approx((0.1 + 0.5 * 1e-4, 0.005, 0.0))
     assert a == pytest.approx((0.01, 0.5, 0.0))
-    assert ff.reference(5.0) == ff.reference(2.032)  # held after its horizon
+    late_v, late_a = ff.reference(5.0)  # past its horizon: the velocity holds, no push
+    assert late_v == pytest.approx(ff.reference(2.032)[0]) and late_a == (0.0, 0.0, 0.0)
     assert ff.force((0, 0, 0), (0, 0, 0), 2.0) == (0.0, 0.0, 0.0)  # no Cartesian force
     for bad, msg in (({"velocity_m_s": (3.0, 0, 0)}, "velocity_m_s"),
                      ({"accel_m_s2": (0, math.nan, 0)}, "finite"),
