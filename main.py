@@ -226,6 +226,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="sim (default): the simulated robot; can-emu: the CAN master "
                         "against the emulated CiA 402 drives (python-can virtual bus); "
                         "can: real drives described by --config (window only)")
+    p.add_argument("--driver", type=_choice("driver", ("lockstep", "realtime")),
+                   default="lockstep",
+                   help="passive mode, headless: lockstep (default: tick by tick, faster "
+                        "than real time) or realtime (wall-clock time through the real-time "
+                        "servo process, as on hardware)")
     p.add_argument("--config", metavar="FILE.toml",
                    help="with --device can: the hardware description (assets/can/*.toml)")
     p.add_argument("--haptic-demo", action="store_true",
@@ -249,7 +254,7 @@ def run_passive(args: argparse.Namespace) -> int:
         out, _ = run_headless_passive(params, args.robot, args.patient or "healthy",
                                       args.seed, args.json, device=args.device,
                                       inject=args.inject, db_path=args.db,
-                                      record_as=args.record_as)
+                                      record_as=args.record_as, driver=args.driver)
     except db_errors() as exc:
         return refuse_db(exc, args.db)
     except ValueError as exc:

@@ -77,6 +77,28 @@ class HumanInput:
     max_force_n: float = 60.0
     grip: float = 0.0
     passive_damping_ns_per_m: float = 0.0
+    #: a scheduled involuntary force the simulated plant renders on every step, not once
+    #: per game frame: (t_on [s, servo time], duration [s], ramp [s], force [N], ux, uy,
+    #: uz) gives force·pulse_envelope(t, t_on, duration, ramp)·u (a spasm whose timing
+    #: must not depend on when the game's frames fall); () for none
+    pulse: tuple[float, ...] = ()
+
+
+PULSE_FLOATS = 7
+
+
+def pulse_envelope(t: float, at_s: float, duration_s: float, ramp_s: float) -> float:
+    """Activation 0..1 at t [s] of a pulse from `at_s` for `duration_s` [s]: zero outside
+    (at_s, at_s + duration_s), one on [at_s + r, at_s + duration_s − r], raised-cosine
+    ramps of r = min(ramp_s, duration_s / 2) [s] between."""
+    tau = t - at_s
+    if tau <= 0.0 or tau >= duration_s:
+        return 0.0
+    r = min(ramp_s, 0.5 * duration_s)
+    if r <= 0.0:
+        return 1.0
+    s = min(1.0, tau / r, (duration_s - tau) / r)
+    return 0.5 - 0.5 * math.cos(math.pi * s)
 
 
 class Backend(ABC):

@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import ClassVar
+from typing import Any, ClassVar
 
 import numpy as np
 
@@ -100,6 +100,9 @@ class Field:
     #: Whether the field has a stiffness (its force depends on the position): the part
     #: the servo scales when the summed stiffness exceeds the bound at the posture.
     stiff: ClassVar[bool] = False
+    #: Whether the servo runs the field through a controller that keeps state from tick to
+    #: tick (`device.passive_motion.PassiveMotion`); such a field renders nothing itself.
+    controlled: ClassVar[bool] = False
 
     def force(self, x: Vec, v: Vec, t: float) -> Vec:
         """Cartesian force [N] at handle position x [m], velocity v [m/s], time t [s]."""
@@ -679,8 +682,15 @@ class FieldSet(Field):
         if len(ff) > 1:
             raise ValueError(f"a field set holds at most one TrackingFeedforward, got {len(ff)}")
         object.__setattr__(self, "_feedforward", ff[0] if ff else None)
-        forces = tuple(f for f in flat
-                       if not isinstance(f, GravityCompensation | TrackingFeedforward))
+        ctl = tuple(f for f in flat if f.controlled)
+        if len(ctl) > 1:
+            raise ValueError(f"a field set holds at most one passive motion, got {len(ctl)}")
+        if ctl and ff:
+            raise ValueError("a passive motion makes its own feedforward: a field set holds "
+                             "a PassiveMotion or a TrackingFeedforward, not both")
+        object.__setattr__(self, "_controlled", ctl[0] if ctl else None)
+        forces = tuple(f for f in flat if not (f.controlled or isinstance(
+            f, GravityCompensation | TrackingFeedforward)))
         object.__setattr__(self, "_forces", forces)
         object.__setattr__(self, "_stiff", tuple(f for f in forces if f.stiff))
         object.__setattr__(self, "_scaled", tuple((f, f.stiff) for f in forces))
@@ -745,6 +755,12 @@ class FieldSet(Field):
         """The set's `TrackingFeedforward`, or None."""
         return self._feedforward  # type: ignore[attr-defined]
 
+    @property
+    def passive(self) -> Any:
+        """The set's field that the servo runs through a controller (a
+        `device.passive_motion.PassiveMotion`), or None."""
+        return self._controlled  # type: ignore[attr-defined]
+
     def pack(self) -> list[float]:
         raise TypeError("a FieldSet packs as several slots; use pack_fields()")
 
@@ -758,6 +774,8 @@ _FIELD_TYPES: tuple[type[Field], ...] = (
     Spring, Damper, ConstantForce, PlaneWall, BoxWall, Channel, GravityCompensation,
     ErrorAugmentation, TrackingFeedforward)
 _BY_CODE: dict[int, type[Field]] = {cls.code: cls for cls in _FIELD_TYPES}
+#: `device.passive_motion.PassiveMotion`'s code (that module imports this one)
+PASSIVE_MOTION_CODE = 10.0
 if len(_BY_CODE) != len(_FIELD_TYPES):
     raise RuntimeError("device.fields: field type codes must be unique")
 
@@ -785,9 +803,14 @@ def unpack_fields(buf: np.ndarray) -> FieldSet:
         code = row[0]
         if code == -1.0:
             continue
+        p = [float(x) for x in row[1:]]
+        if code == PASSIVE_MOTION_CODE:  # its module builds on this one: imported here
+            from device.passive_motion import PassiveMotion
+
+            items.append(PassiveMotion.unpack(p))
+            continue
         if not math.isfinite(code) or int(code) not in _BY_CODE or int(code) != code:
             raise ValueError(f"unknown field code {code!r} in packed field buffer")
-        p = [float(x) for x in row[1:]]
         cls = _BY_CODE[int(code)]
         if cls is Spring:
             items.append(Spring(tuple(p[0:3]), p[3], p[4], tuple(p[5:8]), p[8], p[9], p[10],

@@ -69,7 +69,7 @@ from typing import Any
 
 import numpy as np
 
-from device.backend import HumanInput
+from device.backend import PULSE_FLOATS, HumanInput
 from device.faults import (
     BACKEND_KINDS,
     KINDS,
@@ -87,6 +87,7 @@ from device.fields import (
     pack_fields,
     unpack_fields,
 )
+from device.passive_motion import STATUS_FLOATS, PassiveStatus
 from device.safety import SafetyConfig
 from device.shm import SeqlockBlock
 from device.state import LEVEL_SOFTWARE, HandState, Reason, Status, StopEvent
@@ -96,7 +97,8 @@ C_FIELD_VER, C_REFRESH, C_ESTOP, C_RESET, C_SHUTDOWN, C_HUMAN_SEQ = range(6)
 C_H_TARGET, C_H_HAS_TARGET, C_H_K, C_H_B, C_H_FORCE, C_H_FMAX, C_H_GRIP = 6, 9, 10, 11, 12, 15, 16
 C_FIELD_EPOCH = 17  # the reset counter when the field was sent: only a newer one releases
 C_H_PASSIVE_B = 18  # the arm's passive damping [N·s/m] (HumanInput.passive_damping_ns_per_m)
-C_SIZE = 19
+C_H_PULSE = 19  # HumanInput.pulse: PULSE_FLOATS slots, t_on NaN for none
+C_SIZE = C_H_PULSE + PULSE_FLOATS
 F_SIZE = MAX_FIELDS * SLOT_FLOATS
 # state block
 (S_T, S_TICKS, S_X, S_XD, S_F, S_GRIP, S_GRIP_N, S_STATUS, S_REASON, S_HOLDING, S_GAIN,
@@ -136,6 +138,12 @@ def read_sched() -> tuple[float, float, float, float]:
 
 
 def state_size(nv: int) -> int:
+    return S_HEAD + 3 * nv + EV_SLOTS * EV_SIZE + STATUS_FLOATS
+
+
+def passive_offset(nv: int) -> int:
+    """Where the passive run's status (`device.passive_motion.PassiveStatus.pack`) sits
+    in the state block: after the joints and the events."""
     return S_HEAD + 3 * nv + EV_SLOTS * EV_SIZE
 
 
@@ -263,6 +271,12 @@ class _StatePublisher:
         buf[o:o + nv] = core.q
         buf[o + nv:o + 2 * nv] = core.v
         buf[o + 2 * nv:o + 3 * nv] = core.tau
+        po = passive_offset(nv)
+        ctrl = core.passive
+        if ctrl is not None:
+            buf[po:po + STATUS_FLOATS] = ctrl.status().pack()
+        elif buf[po] != 0.0:
+            buf[po] = 0.0  # no run: its first float says so
         if s.event_count != self._events_seen:
             self._events_seen = s.event_count
             ev = s.events
@@ -456,6 +470,10 @@ def pack_human(c: np.ndarray, human: HumanInput) -> None:
     c[C_H_FMAX] = human.max_force_n
     c[C_H_GRIP] = human.grip
     c[C_H_PASSIVE_B] = human.passive_damping_ns_per_m
+    if human.pulse:
+        c[C_H_PULSE:C_H_PULSE + PULSE_FLOATS] = human.pulse
+    else:
+        c[C_H_PULSE:C_H_PULSE + PULSE_FLOATS] = math.nan
 
 
 def unpack_human(c: np.ndarray) -> HumanInput:
@@ -465,7 +483,9 @@ def unpack_human(c: np.ndarray) -> HumanInput:
                       damping_ns_per_m=float(c[C_H_B]),
                       force_n=c[C_H_FORCE:C_H_FORCE + 3].copy(),
                       max_force_n=float(c[C_H_FMAX]), grip=float(c[C_H_GRIP]),
-                      passive_damping_ns_per_m=float(c[C_H_PASSIVE_B]))
+                      passive_damping_ns_per_m=float(c[C_H_PASSIVE_B]),
+                      pulse=() if math.isnan(c[C_H_PULSE]) else tuple(
+                          float(x) for x in c[C_H_PULSE:C_H_PULSE + PULSE_FLOATS]))
 
 
 def _process_main(spec: ServoSpec, names: _Names) -> None:
@@ -664,7 +684,9 @@ class RealtimeDriver:
             force=s[S_F:S_F + 3].copy(), grip=float(s[S_GRIP]), grip_force_n=float(s[S_GRIP_N]),
             q=s[o:o + nv].copy(), v=s[o + nv:o + 2 * nv].copy(),
             tau=s[o + 2 * nv:o + 3 * nv].copy(), status=status.label, reason=reason.text,
-            holding=bool(s[S_HOLDING]), field_gain=float(s[S_GAIN]), events=tuple(events))
+            holding=bool(s[S_HOLDING]), field_gain=float(s[S_GAIN]), events=tuple(events),
+            passive=PassiveStatus.unpack(s[passive_offset(nv):passive_offset(nv)
+                                           + STATUS_FLOATS]))
 
     def _servo_time(self, now: float) -> float:
         """The servo time [s] at monotonic time `now`, from the newest state seen."""

@@ -63,6 +63,7 @@ import numpy as np
 
 from device.backend import Backend, BackendError, HumanInput
 from device.fields import Field, FieldSet, as_field_set, check_stiffness
+from device.passive_motion import PassiveController
 from device.passivity import (
     ENERGY_TANK_J,
     STIFFNESS_MARGIN,
@@ -149,6 +150,8 @@ def solve3(a: np.ndarray, b: np.ndarray) -> tuple[float, float, float]:
     return (x0, x1, x2)
 
 
+#: A passive run's tracking spring is capped at this fraction of the interaction-force stop.
+PASSIVE_FORCE_FRACTION = 0.8
 #: A new field that differs from the one it replaces by at most this much [N] at the last
 #: reading is a refresh: no cross-fade (`ServoCore.set_field`). 0.25 N is below the
 #: ~0.5 N a hand resolves at the arm's forces (a 7–10 % Weber fraction at 5 N).
@@ -219,6 +222,8 @@ class ServoCore:
         self._v_prev = np.zeros(nv)  # the joint velocity read last tick (local gains)
         self._episode_t = {Reason.STIFFNESS_SCALED: -math.inf,
                            Reason.PASSIVITY_DAMPING: -math.inf}
+        #: the field set's passive-motion run, kept from tick to tick (see set_field)
+        self.passive: PassiveController | None = None
 
     # ---------------------------------------------------------------- commands
     def set_field(self, field: Field, t: float | None = None, release: bool = True) -> None:
@@ -237,6 +242,12 @@ class ServoCore:
         fs = as_field_set(field)
         check_stiffness(fs, self.robot.max_stiffness_n_per_m, self.robot.name)
         t = self.t if t is None else t
+        motion = fs.passive
+        ctrl = self.passive
+        if motion is None:
+            ctrl = None
+        elif ctrl is None or ctrl.motion != motion:  # the same data re-sent: the same run
+            ctrl = PassiveController(motion, PASSIVE_FORCE_FRACTION * self.config.force_limit_n)
         if self.safety.may_move:
             # fade from exactly what the device renders now — also in the middle of an
             # earlier fade — to the new field: the step between them, evaluated at the
@@ -246,6 +257,11 @@ class ServoCore:
             xl, vl, scale = self.x.tolist(), self.xd.tolist(), self.stiffness_scale
             nx, ny, nz = (fs.force(xl, vl, t) if scale == 1.0
                           else fs.force_scaled(xl, vl, t, scale))
+            if ctrl is not None:  # a passive run renders through its controller
+                if ctrl is not self.passive:
+                    ctrl.update(t, tuple(self.f.tolist()), float(np.linalg.norm(self.f)), vl)
+                cx, cy, cz = ctrl.force(xl, vl, scale)
+                nx, ny, nz = nx + cx, ny + cy, nz + cz
             # a refresh of the same field (a moving reference, an assistance that changes
             # with the hand) differs from the field it replaces by less than
             # FADE_MIN_STEP_N there: it is rendered at once, any fade in progress going on
@@ -255,6 +271,9 @@ class ServoCore:
             old = self.field
             px, py, pz = (old.force(xl, vl, t) if scale == 1.0
                           else old.force_scaled(xl, vl, t, scale))
+            if self.passive is not None:
+                cx, cy, cz = self.passive.force(xl, vl, scale)
+                px, py, pz = px + cx, py + cy, pz + cz
             dx, dy, dz = px - nx, py - ny, pz - nz
             if (dx * dx + dy * dy + dz * dz > FADE_MIN_STEP_N * FADE_MIN_STEP_N
                     or fs.gravity != old.gravity):
@@ -263,6 +282,7 @@ class ServoCore:
                 self._fade = ((ox - nx, oy - ny, oz - nz), (od - gd, oa - ga))
                 self.t_switch = t
         self.field = fs
+        self.passive = ctrl
         self._grav = fs.gravity
         self.keepalive(t)
         if release and self.safety.field_arrived():
@@ -329,12 +349,19 @@ class ServoCore:
             return
         self.gain = gain
         field = self.field
-        scale = self._scale_stiffness(J, gain * field.active_stiffness_n_per_m(xl, t), t,
-                                      dt_tick)
+        ctrl = self.passive
+        k_field = field.active_stiffness_n_per_m(xl, t)
+        if ctrl is not None:  # the passive run decides on this very reading
+            ctrl.update(t, (f0, f1, f2), math.sqrt(force2), (v0, v1, v2))
+            k_field += ctrl.stiffness_n_per_m
+        scale = self._scale_stiffness(J, gain * k_field, t, dt_tick)
         if scale == 1.0:
             fx, fy, fz = field.force(xl, vl, t)
         else:
             fx, fy, fz = field.force_scaled(xl, vl, t, scale)
+        if ctrl is not None:
+            cx, cy, cz = ctrl.force(xl, vl, scale)
+            fx, fy, fz = fx + cx, fy + cy, fz + cz
         g_dev, g_arm = self._grav
         if self._fade is not None:  # cross-fade after a switch
             a = self._blend_alpha(t)
@@ -352,6 +379,9 @@ class ServoCore:
         if ff is not None:  # computed-torque feedforward of a moving reference
             v_ref, a_ref = ff.reference(t)
             tau_f = tau_f + gain * self.robot.tracking_feedforward(q, J, v_ref, a_ref, ff.arm)
+        elif ctrl is not None:  # the passive run's reference, with the arm's inertia
+            v_ref, a_ref = ctrl.feedforward()
+            tau_f = tau_f + gain * self.robot.tracking_feedforward(q, J, v_ref, a_ref, True)
         if self._posture is not None:
             k_ns, d_ns = self._posture
             tau_f = tau_f + gain * null_space_torque(J, q, v, self.robot.q_home, k_ns, d_ns)
@@ -377,6 +407,9 @@ class ServoCore:
         local = None
         if self._local_capable and not saturated:
             lg = self.field.local_gains(xl, vl, t)
+            if ctrl is not None and not ctrl.capped(xl, vl):  # its spring, in the joints too
+                k0, b0 = lg if lg is not None else (0.0, 0.0)
+                lg = (k0 + ctrl.motion.stiffness_n_per_m, b0 + ctrl.motion.damping_ns_per_m)
             if lg is not None and (lg[0] > 0.0 or lg[1] > 0.0):
                 jj = np.einsum("ij,ij->j", J, J)  # diag(JᵀJ) [m²/rad²]
                 g = gain * scale  # the spring's stiffness as the tick renders it
@@ -497,7 +530,8 @@ class ServoCore:
             grip_force_n=float(self.grip_force_n), q=np.array(self.q, dtype=float),
             v=np.array(self.v, dtype=float), tau=np.array(self.tau, dtype=float),
             status=s.status.label, reason=s.reason.text, holding=self.holding,
-            field_gain=self.gain, events=tuple(s.events))
+            field_gain=self.gain, events=tuple(s.events),
+            passive=None if self.passive is None else self.passive.status())
 
 
 def frame_ticks(k: int) -> int:

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from enum import IntEnum
+from typing import Any
 
 import numpy as np
 
@@ -135,6 +136,8 @@ class HandState:
     holding: bool = False
     field_gain: float = 1.0
     events: tuple[StopEvent, ...] = field(default_factory=tuple)
+    #: the servo's passive-motion run (`device.passive_motion.PassiveStatus`), or None
+    passive: Any = None
 
     @property
     def ok(self) -> bool:

@@ -262,7 +262,7 @@ class PassiveScene(Scene):
         return ScreenView((float(hi[0] - lo[0]), float(hi[1] - lo[1])), rect), origin, u, v
 
     def _axes(self) -> tuple[Any, Any]:
-        from therapy.paths import PLANE_AXES
+        from device.paths import PLANE_AXES
 
         return PLANE_AXES.get(self.params.plane, PLANE_AXES["xy"])
 

@@ -329,7 +329,7 @@ def cli(sandbox: Path, monkeypatch: pytest.MonkeyPatch):
         return _calibration()
 
     def export_trials(db: Any, out: Any, deidentify: bool, patient: Any,
-                      phases: bool = False) -> int:
+                      phases: bool = False, spasticity: bool = False) -> int:
         assert isinstance(deidentify, bool)
         log.append(("export", (db, out, deidentify, patient)))
         return 0

@@ -92,7 +92,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from device.backend import HumanInput
+from device.backend import HumanInput, pulse_envelope
 from device.state import HandState
 from therapy.virtual_patient import (
     PRESETS,
@@ -257,15 +257,9 @@ def spasm_envelope(t: float, at_s: float, duration_s: float, ramp_s: float = SPA
                    ) -> float:
     """Activation 0..1 at t [s] of a spasm from `at_s` for `duration_s` [s]: zero outside
     (at_s, at_s + duration_s), one on [at_s + r, at_s + duration_s − r], raised-cosine
-    ramps of r = min(ramp_s, duration_s / 2) [s] between."""
-    tau = t - at_s
-    if tau <= 0.0 or tau >= duration_s:
-        return 0.0
-    r = min(ramp_s, 0.5 * duration_s)
-    if r <= 0.0:
-        return 1.0
-    s = min(1.0, tau / r, (duration_s - tau) / r)
-    return 0.5 - 0.5 * math.cos(math.pi * s)
+    ramps of r = min(ramp_s, duration_s / 2) [s] between (`device.backend.pulse_envelope`,
+    the law the simulated plant renders a scheduled spasm with)."""
+    return pulse_envelope(t, at_s, duration_s, ramp_s)
 
 
 def check_no_overlap(spasms: Sequence[Spasm]) -> None:
@@ -277,15 +271,25 @@ def check_no_overlap(spasms: Sequence[Spasm]) -> None:
                              f"({a.at_s:g} s to {a.end_s:g} s); spasms must not overlap")
 
 
+#: A scheduled spasm is handed to the plant this long [s] before its onset (more than a
+#: game frame, so that no frame falls between the hand-over and the onset).
+SCHEDULE_LOOKAHEAD_S = 0.05
+
+
 class SpasmResistance:
     """The scripted spasms of a session as one impairment: F·s(t) newtons against the
     motion (direction law in the module docstring), added as an involuntary force.
     Stateful: it filters the hand's velocity, remembers the direction the hand last moved
     in while no spasm acted, and holds each spasm's direction from its onset."""
 
-    def __init__(self, spasms: Sequence[Spasm]) -> None:
+    def __init__(self, spasms: Sequence[Spasm], scheduled: bool = False) -> None:
         self.spasms = tuple(sorted(spasms, key=lambda s: s.at_s))
         check_no_overlap(self.spasms)
+        #: hand each spasm to the plant as a scheduled pulse (`HumanInput.pulse`, rendered
+        #: on every servo step) instead of a force held for the frame: its timing is then
+        #: the servo's, whatever driver steps the device (passive mode, assessments)
+        self.scheduled = scheduled
+        self._held_for: Spasm | None = None
         self._moved: np.ndarray | None = None  # unit direction the hand last moved in
         self._held: np.ndarray | None = None   # the acting spasm's resisted direction
         self._v_mps: np.ndarray | None = None   # low-pass filtered hand velocity [m/s]
@@ -311,6 +315,8 @@ class SpasmResistance:
             self._v_mps = self._v_mps + a * (v - self._v_mps)
         self._t_last = t
         moving = _unit(self._v_mps, MOVING_MPS)
+        if self.scheduled:
+            return self._pulse(t, hand, human, moving)
         if mag == 0.0:
             if moving is not None:
                 self._moved = moving
@@ -327,6 +333,32 @@ class SpasmResistance:
                 return replace(human)
             self._held = u
         return add_involuntary_force(hand, human, -mag * self._held)
+
+    def _pulse(self, t: float, hand: HandState, human: HumanInput,
+               moving: np.ndarray | None) -> HumanInput:
+        """The scheduled form: the spasm acting now or starting within
+        SCHEDULE_LOOKAHEAD_S, as `HumanInput.pulse` (in this impairment's clock), its
+        direction fixed when it is first scheduled by the same law as at an onset."""
+        spasm = next((s for s in self.spasms
+                      if s.end_s > t and s.at_s <= t + SCHEDULE_LOOKAHEAD_S), None)
+        if spasm is None:
+            if moving is not None:
+                self._moved = moving
+            self._held, self._held_for = None, None
+            return replace(human)
+        if self._held_for is not spasm:
+            if moving is not None:
+                self._moved = moving
+            u = self._moved
+            if u is None and human.target is not None:
+                u = _unit(np.asarray(human.target, dtype=float)
+                          - np.asarray(hand.position, dtype=float), INTENT_MIN_M)
+            if u is None:
+                return replace(human)
+            self._held, self._held_for = u, spasm
+        d = -self._held
+        return replace(human, pulse=(spasm.at_s, spasm.duration_s, spasm.ramp_s,
+                                     spasm.force_n, float(d[0]), float(d[1]), float(d[2])))
 
 
 # ---------------------------------------------------------------------------- tremor

@@ -9,7 +9,7 @@ steps it to the end and returns its `PassiveResult` (completion time, stops, tra
 errors, events, and the sampled signals for plots).
 
 Behaviour (seed 000, section 3.2; defaults from there: 60 N, 4 s, half speed):
-- The path and its timing come from `therapy.paths` (smooth, corners at rest: each
+- The path and its timing come from `device.paths` (smooth, corners at rest: each
   straight move is minimum-jerk, so velocity and acceleration are continuous and zero
   at every corner and turn-back, and the period is kept). The robot tracks the moving
   reference with a stiff task-space spring-damper (`Spring` with the reference's
@@ -45,17 +45,21 @@ from typing import Any
 
 import numpy as np
 
+from device import paths
 from device.fields import (
     BoxWall,
-    ConstantForce,
     Field,
     GravityCompensation,
     Spring,
     TrackingFeedforward,
 )
+from device.passive_motion import (
+    RELEASE_CONFIRM_S,  # noqa: F401  (part of this module's contract: the release rule)
+    DampingEstimate,
+    PassiveMotion,
+)
+from device.paths import PathPlan
 from device.safety import SafetyConfig
-from therapy import paths
-from therapy.paths import PathPlan
 
 #: Tracking spring: this fraction of the robot's stable stiffness limit, at most
 #: TRACK_N_PER_M [N/m]; its damping acts on the velocity relative to the reference.
@@ -68,24 +72,14 @@ TRACK_MAX_FORCE_FRACTION = 0.8
 REFRESH_TICKS = 16
 TICK_S = 1e-3
 REFRESH_S = REFRESH_TICKS * TICK_S
-#: Compensation of the arm's measured viscous resistance: its damping b̂ [N·s/m] is
-#: estimated by least squares of the handle force on the hand velocity (the force the
-#: patient applies, f ≈ −b̂·v, forgetting over COMP_TAU_S [s], only while the path moves
-#: and the force is under half the limit: a spasm is not the arm's damping), within
-#: [0, COMP_MAX_DAMPING_NS_PER_M], and the robot adds b̂·v_ref — at the reference's
-#: velocity, so it vanishes wherever the reference rests — capped at COMP_MAX_N [N] and a
-#: quarter of the force limit.
-COMP_TAU_S = 1.0
-COMP_MAX_DAMPING_NS_PER_M = 60.0
-COMP_MAX_N = 10.0
 #: Samples kept for the result's signals and errors, every this many ticks.
 SAMPLE_TICKS = 10
 WALL_N_PER_M = 800.0
 #: The approach to the path's start [s] and the settling after it [s].
 APPROACH_S = 2.0
 APPROACH_SETTLE_S = 0.5
-#: The force must stay under the limit this long [s] to count as released.
-RELEASE_CONFIRM_S = 0.1
+#: The servo takes the exercise over this long [s] before it starts (at rest on the start).
+MOTION_LEAD_S = 0.05
 #: Samples this long before a stop are left out of the tracking error [s].
 STOP_ONSET_EXCLUDE_S = 0.1
 
@@ -176,8 +170,7 @@ def reference_feedforward(v_ref: np.ndarray, a_ref: np.ndarray, a_next: np.ndarr
 
 
 def _tracking_field(robot: Any, safety: SafetyConfig, p: np.ndarray, v: np.ndarray,
-                    t: float, ff: TrackingFeedforward | None = None,
-                    compensation_n: np.ndarray | None = None) -> Field:
+                    t: float, ff: TrackingFeedforward | None = None) -> Field:
     lo, hi = robot.workspace_box()
     k = min(TRACK_N_PER_M, TRACK_FRACTION * robot.max_stiffness_n_per_m)
     k_wall = min(WALL_N_PER_M, 0.6 * robot.max_stiffness_n_per_m)
@@ -189,43 +182,7 @@ def _tracking_field(robot: Any, safety: SafetyConfig, p: np.ndarray, v: np.ndarr
                       local=True))  # in the joints' own loops too, where they can
     if ff is not None:
         field = field + ff
-    if compensation_n is not None and np.any(compensation_n != 0.0):
-        field = field + ConstantForce(tuple(compensation_n.tolist()))
     return field
-
-
-def compensation_force_n(damping_ns_per_m: float, v_ref: np.ndarray,
-                         force_limit_n: float) -> np.ndarray:
-    """The force [N] that carries the arm's estimated viscous resistance at the reference
-    velocity v_ref [m/s]: b̂·v_ref, its magnitude capped at COMP_MAX_N and a quarter of
-    the stop's force limit, so it never carries a push near the limit."""
-    cap = min(COMP_MAX_N, 0.25 * force_limit_n)
-    f = damping_ns_per_m * np.asarray(v_ref, dtype=float)
-    mag = float(np.linalg.norm(f))
-    return f if mag <= cap else f * (cap / mag)
-
-
-class DampingEstimate:
-    """Least squares of the patient's force f [N] on the hand velocity v [m/s], f ≈ −b·v,
-    with exponential forgetting over `tau_s`: b̂ = −Σf·v / Σv·v, in [0, b_max]; 0 until
-    the hand has moved (Σv·v ≥ (1 cm/s)² s)."""
-
-    def __init__(self, tau_s: float = COMP_TAU_S, b_max: float = COMP_MAX_DAMPING_NS_PER_M,
-                 dt_s: float = TICK_S) -> None:
-        self.keep = 1.0 - dt_s / tau_s
-        self.dt_s, self.b_max = dt_s, b_max
-        self.s_fv = self.s_vv = 0.0
-
-    def observe(self, force_n: np.ndarray, velocity_m_s: np.ndarray) -> None:
-        f, v = np.asarray(force_n), np.asarray(velocity_m_s)
-        self.s_fv = self.keep * self.s_fv + self.dt_s * float(f @ v)
-        self.s_vv = self.keep * self.s_vv + self.dt_s * float(v @ v)
-
-    @property
-    def damping_ns_per_m(self) -> float:
-        if self.s_vv < 1e-4:
-            return 0.0
-        return min(max(-self.s_fv / self.s_vv, 0.0), self.b_max)
 
 
 def _min_jerk_accel(d: np.ndarray, duration_s: float, t: float) -> np.ndarray:
@@ -284,16 +241,16 @@ class PassiveRun:
         self.end_reason: str | None = None  # complete, device_stop, timeout, ended
         self._k = 0
         self.reference = np.array(self._p0)
-        self._plan_t0 = self.t_start  # servo time at which the current plan started
-        self._frozen: np.ndarray | None = None
-        self._t_release = 0.0
-        self._under_since: float | None = None
-        self._stop_tau = 0.0
         self.completion_time_s: float | None = None
         self._samples: dict[str, list] = {k: [] for k in (
             "t", "p", "p_ref", "q", "q_ref", "force", "speed", "tau", "moving")}
         self._q_ref_prev: np.ndarray | None = None
-        self.damping = DampingEstimate()  # the arm's resistance, for the compensation
+        #: the arm's damping seen during the approach: the servo's estimate starts from it
+        self.damping = DampingEstimate()
+        #: this run in the servo (`device.passive_motion`), once handed over
+        self.run_id = float(round(self.t_start * 1e3)) + 1.0
+        self.motion: PassiveMotion | None = None
+        self._holds = 0
         self._settle()  # no approach needed: the exercise starts at once
         self._wall_s = time.perf_counter() - t_wall
 
@@ -343,8 +300,11 @@ class PassiveRun:
     def _act(self) -> None:  # the patient's clock is the exercise's (its spasms' "at")
         if self.patient is not None:
             hand = self.hand
-            self.driver.set_human(self.patient.act(replace(hand, t=hand.t - self.t_start),
-                                                   None))
+            human = self.patient.act(replace(hand, t=hand.t - self.t_start), None)
+            if human.pulse:  # a scheduled spasm: from exercise time to the servo's
+                human = replace(human, pulse=(human.pulse[0] + self.t_start,
+                                              *human.pulse[1:]))
+            self.driver.set_human(human)
 
     def _end(self, reason: str) -> None:
         self._phase = "ended"
@@ -372,20 +332,17 @@ class PassiveRun:
     def _settle(self) -> None:
         """The checks that take no tick, made as soon as they can be (so `done` and
         `approaching` are current after every `step`): the approach's end (the exercise
-        starts) and the path's completion."""
-        if self._phase == "approach" and not self.driver.t < self.t_start - 1e-9:
+        starts) and, from the servo's status, the path's completion."""
+        if self._phase == "approach" and not self.hand.t < self.t_start - 1e-9:
             p = self.params
             self._event(self.hand.t, "start", f"{p.path} in {p.plane}, {p.size_m:g} m, "
                                               f"{p.period_s:g} s")
             self._phase = "moving"
             self._k = 0
-        if self._phase == "moving":
-            hand = self.hand
-            if hand.t - self._plan_t0 >= self.plan.duration_s:
-                t = hand.t - self.t_start  # exercise time
-                self.completion_time_s = t
-                self._event(hand.t, "complete", f"path completed at {t:.3f} s")
-                self._end("complete")
+            if self.motion is None:  # no approach: the motion goes now
+                self._send_motion()
+        if self._phase in ("moving", "held", "waiting"):
+            self._watch()
 
     def _advance(self) -> bool:
         """One servo tick of the run; False (no tick) once it has ended."""
@@ -398,58 +355,132 @@ class PassiveRun:
             self._exercise_tick()
         return True
 
+    def _motion(self) -> PassiveMotion:
+        """The exercise as the servo runs it (`device.passive_motion`)."""
+        p, robot = self.params, self.robot
+        k = min(TRACK_N_PER_M, TRACK_FRACTION * robot.max_stiffness_n_per_m)
+        return PassiveMotion(self.run_id, p.path, p.plane, tuple(self.plan.path.centre),
+                             p.size_m, p.period_s, self.t_start, p.force_limit_n, p.wait_s,
+                             p.slow_factor, k, TRACK_DAMPING_NS_PER_M,
+                             self.damping.damping_ns_per_m)
+
+    def _send_motion(self) -> None:
+        """Hand the exercise to the servo (once; later refreshes re-send the same data,
+        which keeps the servo's run): gravity compensation, the walls and the motion."""
+        self.motion = self._motion()
+        self._refresh()
+
+    def _refresh(self) -> None:
+        lo, hi = self.robot.workspace_box()
+        k_wall = min(WALL_N_PER_M, 0.6 * self.robot.max_stiffness_n_per_m)
+        self.driver.set_field(GravityCompensation()
+                              + BoxWall(tuple(lo - 0.01), tuple(hi + 0.01), k_wall, 1.0)
+                              + self.motion)
+        self.driver.keepalive()
+
     def _approach_tick(self) -> None:
-        driver, lead_s, p0, start = self.driver, self._lead_s, self._p0, self._start
-        s = min(1.0, (driver.t - self._t0) / lead_s)
+        if self._k % REFRESH_TICKS == 0:
+            self._approach_refresh()
+        else:
+            self._approach_reference()
+        self.hand = self.driver.step(1)
+        self._k += 1
+        self._observe_approach()
+
+    def _approach_reference(self) -> tuple[np.ndarray, np.ndarray]:
+        """The approach's set point [m] and velocity [m/s] at the last reading's time."""
+        lead_s, p0, start = self._lead_s, self._p0, self._start
+        s = min(1.0, (self.hand.t - self._t0) / lead_s)
         h = s * s * s * (10 - 15 * s + 6 * s * s)
         dh = 30 * s * s * (1 - s) ** 2 / lead_s
         p = p0 + (start - p0) * h
-        v = (start - p0) * dh if s < 1.0 else np.zeros(3)
         self.reference = p
-        if self._k % REFRESH_TICKS == 0:
-            a, a_next = (_min_jerk_accel(start - p0, lead_s, driver.t - self._t0 + dt)
-                         for dt in (0.0, REFRESH_S))
-            ff = reference_feedforward(v, a, a_next, driver.t)
-            driver.set_field(_tracking_field(self.robot, self.safety, p, v, driver.t, ff))
-            driver.keepalive()
-            self._act()
-        self.hand = driver.step(1)
-        self._k += 1
-        self._observe_arm(True)
+        return p, ((start - p0) * dh if s < 1.0 else np.zeros(3))
 
-    def _observe_arm(self, moving: bool) -> None:
-        """One tick of the arm's damping estimate (while the path moves and the force is
-        under half the limit)."""
-        hand = self.hand
-        if moving and float(np.linalg.norm(hand.force)) < 0.5 * self.limit:
-            self.damping.observe(hand.force, hand.velocity)
+    def _approach_refresh(self) -> None:
+        """A frame of the approach: its spring and feedforward, or the hand-over to the
+        servo, and the patient."""
+        p, v = self._approach_reference()
+        t = self.hand.t
+        if self.motion is not None:
+            self._refresh()
+        elif t >= self.t_start - MOTION_LEAD_S:
+            # the servo takes over at rest on the start, before the exercise begins, so
+            # that its clock, not a frame's, starts the path in every driver
+            self._send_motion()
+        else:
+            d, lead_s = self._start - self._p0, self._lead_s
+            a, a_next = (_min_jerk_accel(d, lead_s, t - self._t0 + dt)
+                         for dt in (0.0, REFRESH_S))
+            ff = reference_feedforward(v, a, a_next, t)
+            self.driver.set_field(_tracking_field(self.robot, self.safety, p, v, t, ff))
+            self.driver.keepalive()
+        self._act()
+
+    def _observe_approach(self) -> None:
+        if self.motion is None and float(np.linalg.norm(self.hand.force)) < 0.5 * self.limit:
+            self.damping.observe(self.hand.force, self.hand.velocity)
+
+    def poll(self) -> None:
+        """One frame of a run on a real-time driver (one that has no `step`: the servo
+        runs in its own process): read the device, then do what a frame does — the
+        approach's field or the servo's run refreshed, the patient, a sample, the servo's
+        status taken in. Call it once per 60 Hz frame until `done`."""
+        if self.done:
+            return
+        t_wall = time.perf_counter()
+        self.hand = hand = self.driver.read()
+        if hand.status != "ok":
+            self._event(hand.t, "device_stop", f"device {hand.status}: {hand.reason}; "
+                                               "passive mode does not resume by itself")
+            self._end("device_stop")
+        else:
+            self._settle()
+            if self._phase == "approach":
+                self._observe_approach()
+                self._approach_refresh()
+            elif not self.done:
+                self._exercise_refresh(sample=True)
+                if hand.t - self.t_start > self.max_time_s:
+                    self._event(hand.t, "timeout",
+                                f"not completed within {self.max_time_s:g} s")
+                    self._end("timeout")
+        self._wall_s += time.perf_counter() - t_wall
 
     def _exercise_tick(self) -> None:
-        """One tick of the exercise (`_settle` has checked the completion)."""
-        hand, driver, robot, limit = self.hand, self.driver, self.robot, self.limit
-        t_start, plan = self.t_start, self.plan
-        t = hand.t - t_start  # exercise time
-        moving = self._phase == "moving"
-        if moving:
-            tau = hand.t - self._plan_t0
-            p_ref, v_ref, a_ref = plan.sample(tau)
-        else:
-            p_ref, v_ref, a_ref = self._frozen, np.zeros(3), np.zeros(3)
+        """One tick of the exercise, which the servo runs: refresh and act every 16
+        ticks, sample, step, then read what the servo decided (`_watch`)."""
+        self._exercise_refresh(sample=self._k % self.sample_ticks == 0,
+                               refresh=self._k % REFRESH_TICKS == 0)
+        self.hand = hand = self.driver.step(1)
+        self._k += 1
+        if hand.status != "ok":
+            self._event(hand.t, "device_stop", f"device {hand.status}: {hand.reason}; "
+                                               "passive mode does not resume by itself")
+            self._end("device_stop")
+            return
+        self._watch()
+        if not self.done and hand.t - self.t_start > self.max_time_s:
+            self._event(hand.t, "timeout", f"not completed within {self.max_time_s:g} s")
+            self._end("timeout")
+
+    def _exercise_refresh(self, sample: bool, refresh: bool = True) -> None:
+        """What the game does at a reading of the exercise: the servo's run refreshed and
+        the patient (`refresh`), and a sample of the signals (`sample`)."""
+        hand, robot = self.hand, self.robot
+        st = hand.passive if hand.passive is not None and \
+            hand.passive.run_id == self.run_id else None
+        p_ref = self.reference if st is None else np.array(st.reference)
         self.reference = p_ref
-        q_ref_prev = self._q_ref_prev
-        if self._k % REFRESH_TICKS == 0:
-            a_next = plan.sample(tau + REFRESH_S)[2] if moving else a_ref
-            ff = reference_feedforward(v_ref, a_ref, a_next, hand.t)
-            comp = compensation_force_n(self.damping.damping_ns_per_m, v_ref, limit)
-            driver.set_field(_tracking_field(robot, self.safety, p_ref, v_ref, hand.t, ff,
-                                             comp))
-            driver.keepalive()
+        if refresh:
+            self._refresh()
             self._act()
-        if self._k % self.sample_ticks == 0:
+        if sample:
+            q_ref_prev = self._q_ref_prev
             q_ref = robot.ik(p_ref, q0=q_ref_prev if q_ref_prev is not None else hand.q)
             self._q_ref_prev = q_ref
             samples = self._samples
-            samples["t"].append(t)
+            samples["t"].append(hand.t - self.t_start)
             samples["p"].append(np.array(hand.position))
             samples["p_ref"].append(np.array(p_ref))
             samples["q"].append(np.array(hand.q))
@@ -458,60 +489,55 @@ class PassiveRun:
             samples["speed"].append(float(np.linalg.norm(hand.velocity)))
             samples["tau"].append(np.array(hand.tau))
             samples["moving"].append(self._phase == "moving")
-        self.hand = hand = driver.step(1)
-        self._k += 1
-        if hand.status != "ok":
-            self._event(hand.t, "device_stop", f"device {hand.status}: {hand.reason}; "
-                                               "passive mode does not resume by itself")
-            self._end("device_stop")
+
+    def _watch(self) -> None:
+        """Take in the servo's status of this run (`HandState.passive`): its stops,
+        releases, resumes and holds as events at the servo's own times, its phase, and
+        its completion."""
+        st = self.hand.passive
+        if st is None or st.run_id != self.run_id or self.done:
             return
-        f = float(np.linalg.norm(hand.force))
-        t = hand.t - t_start
-        self._observe_arm(self._phase == "moving")
-        if self._phase == "moving" and f > limit:
-            tau = hand.t - self._plan_t0
-            self._frozen = plan.sample(tau)[0]
-            self.stops.append({"t_stop": round(t, 4), "t_release": None, "t_resume": None,
-                               "force_n": round(f, 2)})
-            self._event(hand.t, "stop", f"force {f:.1f} N > {limit:g} N: holding")
-            self._phase, self._under_since = "held", None
-            self._stop_tau = tau
-            return
-        if self._phase == "held":
-            # released once the force has stayed under the limit for RELEASE_CONFIRM_S
-            # (sensor noise at the threshold is no release); the release is that run's
-            # first tick
-            if f > limit:
-                self._under_since = None
-            elif self._under_since is None:
-                self._under_since = t
-            elif t - self._under_since >= RELEASE_CONFIRM_S - 1e-9:
-                self._t_release = self._under_since
-                self.stops[-1]["t_release"] = round(self._t_release, 4)
-                self._event(t_start + self._t_release, "release",
-                            f"force back under {limit:g} N")
-                self._phase = "waiting"
-        elif self._phase == "waiting":
-            if f > limit:
-                self._phase, self._under_since = "held", None
-                self._event(hand.t, "stop", f"force {f:.1f} N > {limit:g} N during the wait")
-            elif t - self._t_release >= self.params.wait_s - 1e-9:
-                self.stops[-1]["t_resume"] = round(t, 4)
-                self._event(hand.t, "resume",
+        limit, t0 = self.limit, self.t_start
+        base = st.n_stops - len(st.stops)
+        for i, (t_stop, t_rel, t_res, force) in enumerate(st.stops):
+            idx = base + i
+            while len(self.stops) <= idx:
+                self.stops.append({"t_stop": round(t_stop, 4), "t_release": None,
+                                   "t_resume": None, "force_n": round(force, 2)})
+                self._event(t0 + t_stop, "stop", f"force {force:.1f} N > {limit:g} N: holding")
+            d = self.stops[idx]
+            if t_rel is not None and d["t_release"] is None:
+                d["t_release"] = round(t_rel, 4)
+                self._event(t0 + t_rel, "release", f"force back under {limit:g} N")
+            if t_res is not None and d["t_resume"] is None:
+                d["t_resume"] = round(t_res, 4)
+                self._event(t0 + t_res, "resume",
                             f"at {self.params.slow_factor:g} x the previous speed")
-                self.plan = plan.remaining_after(self._stop_tau, self.params.slow_factor)
-                self._plan_t0 = hand.t
-                self._phase = "moving"
-        if t > self.max_time_s:
-            self._event(hand.t, "timeout", f"not completed within {self.max_time_s:g} s")
-            self._end("timeout")
+        while self._holds < st.n_holds:
+            self._holds += 1
+            self._event(t0 + (st.t_last_hold_s or 0.0), "stop",
+                        f"force over {limit:g} N during the wait: holding")
+        self._phase = {"pending": "moving", "moving": "moving", "held": "held",
+                       "waiting": "waiting"}.get(st.phase, self._phase)
+        if st.phase == "complete":
+            t = float(st.completion_time_s)
+            self.completion_time_s = t
+            self.reference = np.array(st.reference)
+            self._event(t0 + t, "complete", f"path completed at {t:.3f} s")
+            self._end("complete")
 
     def end(self, detail: str = "ended before the path was completed") -> None:
         """End the run now (the therapist's End): no further ticks; a no-op once ended.
-        The device keeps its last field (the set point holds)."""
+        The servo's run is replaced by a spring holding its last set point (so the robot
+        stays where the exercise was, without going on along the path)."""
         if not self.done:
             self._event(self.hand.t, "ended", detail)
             self._end("ended")
+            if self.motion is not None and self.hand.status == "ok":
+                self.driver.set_field(_tracking_field(self.robot, self.safety,
+                                                      np.asarray(self.reference, dtype=float),
+                                                      np.zeros(3), self.hand.t))
+                self.driver.keepalive()
 
     # -------------------------------------------------------------------------- result
     def result(self) -> PassiveResult:
@@ -586,22 +612,35 @@ def passive_patient(spec: Any, robot: Any, seed: int = 0,
     """The virtual patient of a passive run, as the headless contract builds it: the
     SPEC's preset (a `PatientSpec` or a SPEC string) in the robot's default workspace,
     `relaxed` (it intends to stay where the robot puts it) followed by the preset's
-    impairments and the SPEC's spasms, drawn from `numpy.random.default_rng(seed)`."""
+    impairments and the SPEC's spasms, drawn from `numpy.random.default_rng(seed)`. Its
+    spasms are scheduled (`SpasmResistance.scheduled`): the simulated plant renders each
+    on every servo step, so the stop's time does not depend on the driver's frames."""
     from therapy.impairments import parse_patient_spec, relaxed
     from therapy.virtual_patient import VirtualPatient
     from therapy.workspace import default_workspace
 
     if isinstance(spec, str):
         spec = parse_patient_spec(spec)
+    from therapy.impairments import SpasmResistance
+
     rng = np.random.default_rng(seed)
     ws = default_workspace(robot)
+    impairments = spec.impairments(rng, workspace=ws)
+    for imp in impairments:  # spasms at the servo's own time, in every driver
+        if isinstance(imp, SpasmResistance):
+            imp.scheduled = True
     return VirtualPatient(spec.preset, ws, rng, grip_full_scale_n=grip_full_scale_n,
-                          impairments=[relaxed, *spec.impairments(rng, workspace=ws)])
+                          impairments=[relaxed, *impairments])
 
 
 #: The devices a passive run can use: it steps its driver tick by tick (spasm detection
 #: within one servo tick), so only the lockstep ones (`device.servo.LOCKSTEP_DEVICES`).
 PASSIVE_DEVICES = ("sim", "can-emu")
+#: How a headless passive run steps its device: in lockstep (tick by tick, faster than
+#: real time, deterministic) or in wall-clock time through the real-time servo process.
+PASSIVE_DRIVERS = ("lockstep", "realtime")
+#: The real-time driver's game frame [s].
+REALTIME_FRAME_S = 1.0 / 60.0
 
 
 def passive_backend(robot: Any, seed: int, device: str = "sim") -> Any:
@@ -622,7 +661,7 @@ def run_headless_passive(params: PassiveParams, robot: str = "rehab3d",
                          patient: str = "healthy", seed: int = 0,
                          json_path: Any = None, device: str = "sim",
                          inject: Any = None, db_path: Any = None,
-                         record_as: str | None = None,
+                         record_as: str | None = None, driver: str = "lockstep",
                          ) -> tuple[dict[str, Any], PassiveResult]:
     """The headless passive contract: parse the patient SPEC, check the request, run it on
     the simulated robot (or `device="can-emu"`: over the emulated CAN bus) in lockstep,
@@ -649,9 +688,15 @@ def run_headless_passive(params: PassiveParams, robot: str = "rehab3d",
     from device.robots import load_robot
     from therapy.impairments import parse_patient_spec
 
+    if driver not in PASSIVE_DRIVERS:
+        raise ValueError(f"--driver must be one of {', '.join(PASSIVE_DRIVERS)}, got "
+                         f"{driver!r}")
     spec = parse_patient_spec(patient)
     rob = load_robot(robot)
     faults = as_faults(inject)
+    if faults and driver == "realtime":
+        raise ValueError("--inject runs with --driver lockstep (the window's real-time "
+                         "driver takes them with --inject there)")
     try:
         check_supported(faults, device=device, realtime=False, nv=rob.nv,
                         robot=robot)
@@ -665,7 +710,7 @@ def run_headless_passive(params: PassiveParams, robot: str = "rehab3d",
         records = Records(db_path)
     try:
         out, result = _run_passive(params, rob, robot, spec, seed, device, faults,
-                                   records, record_as)
+                                   records, record_as, driver)
     finally:
         if records is not None:
             records.close()
@@ -676,9 +721,33 @@ def run_headless_passive(params: PassiveParams, robot: str = "rehab3d",
     return out, result
 
 
+def _realtime(robot: str, seed: int, device: str) -> Any:
+    """The real-time driver of a passive run: the servo in its own process, on the
+    simulator or the CAN master against the emulated drives."""
+    from device.realtime import RealtimeDriver, ServoSpec
+
+    if device not in PASSIVE_DEVICES:
+        raise ValueError(f"--driver realtime runs headless on {', '.join(PASSIVE_DEVICES)}, "
+                         f"not {device!r}")
+    return RealtimeDriver(ServoSpec(robot=robot, seed=seed, backend=device))
+
+
+def run_realtime(run: PassiveRun, frame_s: float = REALTIME_FRAME_S) -> PassiveResult:
+    """Play `run` (on an open real-time driver) to its end in wall-clock time: one
+    `PassiveRun.poll` per frame on an absolute grid of `frame_s`."""
+    next_t = time.monotonic()
+    while not run.done:
+        next_t += frame_s
+        wait = next_t - time.monotonic()
+        if wait > 0.0:
+            time.sleep(wait)
+        run.poll()
+    return run.result()
+
+
 def _run_passive(params: PassiveParams, rob: Any, robot: str, spec: Any, seed: int,
                  device: str, faults: Any, records: Any, record_as: str | None,
-                 ) -> tuple[dict[str, Any], PassiveResult]:
+                 driver: str = "lockstep") -> tuple[dict[str, Any], PassiveResult]:
     """`run_headless_passive`'s run itself, recorded in `records` when given."""
     import dataclasses
 
@@ -688,8 +757,11 @@ def _run_passive(params: PassiveParams, rob: Any, robot: str, spec: Any, seed: i
     sid = None
     backend = passive_backend(rob, seed, device)
     vp = passive_patient(spec, rob, seed, backend.grip_full_scale_n)
-    lockstep = LockstepDriver(backend)
-    injector = LockstepInjector(lockstep, faults, device) if faults else None
+    if driver == "realtime":
+        lockstep, injector = _realtime(robot, seed, device), None
+    else:
+        lockstep = LockstepDriver(backend)
+        injector = LockstepInjector(lockstep, faults, device) if faults else None
     with injector or lockstep as drv:
         run = PassiveRun(params, drv, vp)
         end_s = run.t_start + run.plan.duration_s
@@ -705,7 +777,7 @@ def _run_passive(params: PassiveParams, rob: Any, robot: str, spec: Any, seed: i
                 **dataclasses.asdict(params), "seed": seed, "patient": str(spec),
                 "device": device, "inject": ",".join(f.token() for f in faults) or None})
         try:
-            result = run.run()
+            result = run_realtime(run) if driver == "realtime" else run.run()
         except BaseException:
             if sid is not None:  # a run that broke off is not left open
                 records.end_session(sid, reason="interrupted")
@@ -715,7 +787,8 @@ def _run_passive(params: PassiveParams, rob: Any, robot: str, spec: Any, seed: i
                               "detail": f"fault injected: {fault.token()}"}
                              for fault, t in injector.injected]
         result.events.sort(key=lambda e: e["t"])  # stable: an injection before its stop
-    out = {"mode": "passive", "robot": robot, "device": device, "patient": str(spec),
+    out = {"mode": "passive", "robot": robot, "device": device, "driver": driver,
+           "patient": str(spec),
            "seed": seed,
            "path": params.path, "plane": params.plane, "size_m": params.size_m,
            "period_s": params.period_s, "force_limit_n": params.force_limit_n,

@@ -163,8 +163,8 @@ class Stretch:
 
     def sample(self, tau: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Reference (position [m], velocity [m/s], acceleration [m/s²]) at tau [s] into
-        the stretch (clamped): the cruise law of `therapy.paths.Move`."""
-        from therapy.paths import Move
+        the stretch (clamped): the cruise law of `device.paths.Move`."""
+        from device.paths import Move
 
         s, sd, sdd = Move(0, 0.0, self.length_m, 0.0, self.duration_s,
                           self.blend_s).progress(tau)

@@ -25,7 +25,7 @@ import math
 import numpy as np
 import pinocchio as pin
 
-from device.backend import Backend, BackendError, HumanInput, Sensors
+from device.backend import Backend, BackendError, HumanInput, Sensors, pulse_envelope
 from device.robots.base import Robot
 
 #: grip sensor full scale [N]: the grip reading 1.0
@@ -99,9 +99,11 @@ class SimBackend(Backend):
         """Set the patient's hand (intent target, stiffness, force, grip)."""
         self.human = human
         self._grip = min(1.0, max(0.0, float(human.grip)))
+        self._pulse = tuple(float(x) for x in human.pulse) if human.pulse else None
         self._human_on = bool((human.target is not None and human.stiffness_n_per_m)
                               or human.damping_ns_per_m or human.passive_damping_ns_per_m
-                              or np.any(np.asarray(human.force_n) != 0.0))
+                              or np.any(np.asarray(human.force_n) != 0.0)
+                              or self._pulse is not None)
         # plain floats for the per-step force: a handful of float operations beat a dozen
         # numpy calls on 3-vectors by ~4 µs a step
         k = float(human.stiffness_n_per_m) if human.target is not None else 0.0
@@ -172,7 +174,14 @@ class SimBackend(Backend):
         if mag > f_max:
             s = f_max / mag
             fx, fy, fz = fx * s, fy * s, fz * s
-        return [fx - bp * v0, fy - bp * v1, fz - bp * v2]
+        out = [fx - bp * v0, fy - bp * v1, fz - bp * v2]
+        pulse = self._pulse
+        if pulse is not None:  # a scheduled spasm, at this step's own time
+            t_on, dur, ramp, force, ux, uy, uz = pulse
+            g = force * pulse_envelope(self.t, t_on, dur, ramp)
+            if g != 0.0:
+                out = [out[0] + g * ux, out[1] + g * uy, out[2] + g * uz]
+        return out
 
     def _held_torque_l(self, q: np.ndarray, v: np.ndarray, vl: list[float]) -> list[float]:
         """The joint torques [N·m] held over the step: the servo's command, the human hand

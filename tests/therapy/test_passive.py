@@ -6,11 +6,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from device import paths
 from device.robots import load_robot
 from device.safety import SafetyConfig
 from device.servo import LockstepDriver
 from device.sim import SimBackend
-from therapy import paths
 from therapy.impairments import parse_patient_spec, relaxed
 from therapy.passive import PassiveParams, run_headless_passive, run_passive
 from therapy.virtual_patient import VirtualPatient

@@ -25,6 +25,8 @@ from therapy.records import (
 )
 
 WORK = ("patient_work_j", "robot_work_j", "mean_patient_force_n")
+#: the schema version that added the work columns (migration 7)
+WORK_VERSION = 7
 
 
 def _samples(duration_s: float = 0.5) -> np.ndarray:
@@ -55,7 +57,7 @@ def _db(tmp_path: Path) -> tuple[Path, int]:
 
 
 def test_the_work_columns_follow_velocity_peaks_everywhere() -> None:
-    assert SCHEMA_VERSION == len(MIGRATIONS) == 7
+    assert SCHEMA_VERSION == len(MIGRATIONS) >= WORK_VERSION
     assert TRIAL_FIELDS[TRIAL_FIELDS.index("velocity_peaks") + 1:][:3] == WORK
     for columns in (IDENTIFIED_COLUMNS, DEIDENTIFIED_COLUMNS):
         i = columns.index("velocity_peaks")
@@ -120,7 +122,7 @@ def test_missing_work_figures_are_null_and_empty_cells(tmp_path: Path) -> None:
 
 
 def test_a_previous_schema_database_migrates_keeping_its_trials(tmp_path: Path) -> None:
-    previous = SCHEMA_VERSION - 1
+    previous = WORK_VERSION - 1  # the schema before the work columns
     path = tmp_path / f"v{previous}.sqlite3"
     conn = sqlite3.connect(path, isolation_level=None)
     for version in range(1, previous + 1):

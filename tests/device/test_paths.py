@@ -1,4 +1,4 @@
-"""Paths and timing of the passive motion mode (`therapy.paths`): geometry, smooth timing,
+"""Paths and timing of the passive motion mode (`device.paths`): geometry, smooth timing,
 completion times, the replan after a spasm, the seed-000 64 s arithmetic, reachability on
 rehab3d, speed/acceleration bounds and bad input."""
 
@@ -9,8 +9,7 @@ import math
 import numpy as np
 import pytest
 
-from device.robots import load_robot
-from therapy.paths import (
+from device.paths import (
     MIN_JERK_PEAK_ACCEL,
     MIN_JERK_PEAK_SPEED,
     check_reachable,
@@ -21,6 +20,7 @@ from therapy.paths import (
     plan_path,
     predict_run,
 )
+from device.robots import load_robot
 
 CENTRE = (0.0, 0.68, 0.0)  # centre of rehab3d's WORKSPACE_BOX [m]
 
