@@ -12,17 +12,16 @@ parse_patient_spec` reads it; ``"mouse"`` or none: no virtual patient, nobody's 
 the handle). A request `therapy.passive.make_plan` refuses (or a malformed SPEC) opens no
 device: the scene shows the reason and End leads on with it.
 
-The device: the passive controller needs control of every servo tick (the reference is
-refreshed every 16 ticks, the force limit is checked on every tick's reading, and the
-stop comes within one tick of the crossing), which the real-time servo process does not
-offer. So this scene builds its own in-process lockstep device on the app's device
-(`therapy.passive.passive_backend`: the simulator, or with ``--device can-emu`` the CAN
-master against the emulated drives; with ``--device can`` — real drives — the task is
-refused with that reason, rather than showing a simulated arm), instead of
-``app.open_driver()``, and steps a `therapy.passive.PassiveRun` on it 16 or 17 ticks per
-60 Hz frame (60 frames = 1000 ticks, as `game.session.TaskSession`): with the same
-parameters, patient and seed the run is tick for tick the headless
-`run_headless_passive`'s. `exit()` closes the device (the robot brakes). With the app's
+The device: the servo runs the exercise (`device.passive_motion`: the stop on the tick
+whose reading crosses the limit, in every driver). On the simulator and ``--device
+can-emu`` this scene builds its own in-process lockstep device
+(`therapy.passive.passive_backend`) and steps a `therapy.passive.PassiveRun` on it 16 or
+17 ticks per 60 Hz frame (60 frames = 1000 ticks, as `game.session.TaskSession`): with the
+same parameters, patient and seed the run is tick for tick the headless
+`run_headless_passive`'s. On real drives (``--device can``) it takes the app's device,
+the real-time servo process (``app.open_driver()``), and polls the run once a frame
+(`PassiveRun.poll`); the arm on the handle is the patient's, so no virtual patient acts.
+`exit()` closes the device (the robot brakes). With the app's
 `--inject`, the faults lockstep can make are fired at their servo tick
 (`device.faults.LockstepInjector`, as the headless passive run; overrun and servo-kill
 need the real-time process this scene does not use), and each is an "injected" event
@@ -114,10 +113,16 @@ class PassiveScene(Scene):
         from device.safety import SafetyConfig
         from device.servo import LockstepDriver
         from therapy.impairments import parse_patient_spec
-        from therapy.passive import make_plan, passive_backend, passive_patient
+        from therapy.passive import (
+            PASSIVE_DEVICES,
+            make_plan,
+            passive_backend,
+            passive_patient,
+        )
 
         self.payload = dict(payload)
         self.error: str | None = None
+        self.realtime = False
         self.driver: Any = None
         self.run: PassiveRun | None = None
         self._summary: dict[str, Any] | None = None
@@ -138,17 +143,26 @@ class PassiveScene(Scene):
             self.robot_name = str(payload.get("robot", app.robot))
             robot = load_robot(self.robot_name)
             make_plan(self.params, robot, SafetyConfig())  # refused before a device exists
-            backend = passive_backend(robot, app.seed, app.device)  # refuses real drives
+            self.realtime = app.device not in PASSIVE_DEVICES  # real drives
+            backend = None if self.realtime else passive_backend(robot, app.seed,
+                                                                 app.device)
         except ValueError as e:
             self.error = str(e)
         else:
             self.patient_spec = None if spec is None else str(spec)
-            vp = (None if spec is None else
-                  passive_patient(spec, robot, app.seed, backend.grip_full_scale_n))
-            self.driver = LockstepDriver(backend).open()
-            faults = [f for f in app.inject if f.kind not in REALTIME_KINDS]
-            if faults:  # --inject: fired at their tick, as in a headless passive run
-                self.driver = LockstepInjector(self.driver, faults, app.device)
+            if self.realtime:
+                # the servo runs the exercise in its real-time process (its stop on the
+                # crossing tick): the app's device; a person's arm, no virtual patient
+                self.driver = app.open_driver(self.robot_name)
+                vp = None
+                self.patient_spec = "the patient on the robot"
+            else:
+                vp = (None if spec is None else
+                      passive_patient(spec, robot, app.seed, backend.grip_full_scale_n))
+                self.driver = LockstepDriver(backend).open()
+                faults = [f for f in app.inject if f.kind not in REALTIME_KINDS]
+                if faults:  # --inject: fired at their tick, as in a headless passive run
+                    self.driver = LockstepInjector(self.driver, faults, app.device)
             self.run = PassiveRun(self.params, self.driver, vp)
             self.approach_trail.append(np.array(self.run.hand.position))
         self.device = None if self.run is None else self.run.hand
@@ -172,7 +186,10 @@ class PassiveScene(Scene):
         run = self.run
         if run is None or run.done:
             return
-        run.step(frame_ticks(self._frame))
+        if self.realtime:
+            run.poll()  # the servo process keeps its own time
+        else:
+            run.step(frame_ticks(self._frame))
         self._frame += 1
         self.device = run.hand
         (self.approach_trail if run.approaching else self.trail).append(
@@ -326,8 +343,10 @@ class PassiveScene(Scene):
         common.text(surface, a, f"{TITLE}  ·  {p.path} in {p.plane}, {p.size_m:g} m, "
                     f"{p.period_s:g} s", (16, 10), 34)
         who = self.patient_spec or "no virtual patient"
-        common.text(surface, a, f"patient: {who}   ·   robot: simulated {self.app.robot}",
-                    (16, 42), 22, common.MUTED)
+        robot = (f"{self.app.robot} on CAN" if self.realtime
+                 else f"simulated {self.app.robot}")
+        common.text(surface, a, f"patient: {who}   ·   robot: {robot}", (16, 42), 22,
+                    common.MUTED)
         if self.run is not None:
             t = max(0.0, self.run.t_exercise)
             common.text(surface, a, f"time {t:5.1f} s", (w - 16, 10), 34, anchor="topright")

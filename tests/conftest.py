@@ -26,7 +26,9 @@ WALL_CLOCK = (
     "tests/device/can/test_emulated.py",
     "tests/device/test_backend_contract.py",
     "tests/device/test_realtime.py",
+    "tests/game/test_passive_scene.py",
     "tests/game/test_therapy_day.py",
+    "tests/therapy/test_passive_drivers.py",
 )
 
 

@@ -199,8 +199,7 @@ def test_a_refused_request_opens_no_device(app: App, payload, message) -> None:
 @pytest.mark.timeout(120)
 def test_the_passive_task_runs_on_the_apps_device(app: App) -> None:
     """With `--device can-emu` the passive task runs over the emulated CAN bus (the same
-    completion as the headless can-emu run); with real drives (`--device can`) it is
-    refused with the reason instead of showing a simulated arm."""
+    completion as the headless can-emu run)."""
     headless, _ = run_headless_passive(PassiveParams(**LINE), "rehab3d", "healthy", seed=0,
                                        device="can-emu")
     app.device = "can-emu"
@@ -210,10 +209,40 @@ def test_the_passive_task_runs_on_the_apps_device(app: App) -> None:
     assert scene.run.state == "finished"
     assert scene.run.completion_time_s == headless["completion_time_s"]
     key(app, pygame.K_ESCAPE)
+
+
+@pytest.mark.timeout(120)
+def test_on_real_drives_the_servo_process_runs_the_exercise(app: App, monkeypatch) -> None:
+    """With `--device can` the scene takes the app's device — the real-time servo
+    process — and polls the run once a frame while the servo runs it: the path completes
+    in its period, in wall-clock time (here the servo process on the simulator, as the
+    app's driver factory would give it the drives), and no virtual patient acts."""
+    import time
+
+    from device.realtime import RealtimeDriver, ServoSpec
+
+    drivers: list[RealtimeDriver] = []
+
+    def realtime(robot: str, seed: int, safety=None) -> RealtimeDriver:
+        drivers.append(RealtimeDriver(ServoSpec(robot=robot, seed=seed)).open())
+        return drivers[-1]
+
+    monkeypatch.setattr(app, "driver_factory", realtime)
     app.device = "can"
     scene = enter(app, {**LINE, "patient": "healthy"})
-    assert scene.run is None and scene.driver is None
-    assert "passive mode runs on sim, can-emu, not 'can'" in scene.error
+    try:
+        assert scene.realtime and scene.driver is drivers[0] and scene.run.patient is None
+        deadline = time.monotonic() + 30.0
+        while not scene.run.done and time.monotonic() < deadline:
+            app.frame(FRAME_S)
+            time.sleep(FRAME_S)
+        assert scene.run.state == "finished", scene.run.events
+        # the servo's clock: the path's own period, to the tick
+        assert scene.run.completion_time_s == pytest.approx(LINE["period_s"], abs=2e-3)
+    finally:
+        key(app, pygame.K_ESCAPE)
+        for d in drivers:
+            d.close()
 
 
 def test_passive_params_from_fields() -> None:
