@@ -117,6 +117,10 @@ class Backend(ABC):
     #: whether joints can render a stiffness and damping in their own control loop
     #: (`write(..., local_gains=...)`: T-Motor AK motors in MIT mode); False: ignored
     supports_local_gains: bool = False
+    #: the servo time [s] of the tick in progress, set by the servo core before it reads
+    #: (a simulated plant renders a scheduled human pulse at it, so that a spasm lands on
+    #: the servo's clock even when the real-time loop misses a period)
+    servo_time_s: float = 0.0
 
     def __init__(self, robot: Robot) -> None:
         self.robot = robot

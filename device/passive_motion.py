@@ -29,6 +29,11 @@ estimated viscous resistance carried at the reference's velocity (`DampingEstima
 b̂·v_ref, ≤ COMP_MAX_N and a quarter of the limit, zero where the reference rests); and
 the reference's velocity and acceleration for the servo's computed-torque feedforward.
 
+A device stop (the safety layer's brake: a protective stop, an e-stop) holds a moving run
+like a spasm does, its stop recorded with the force DEVICE_STOP_FORCE; it never resumes
+by itself — after the therapist's reset and resume (the field re-sent releases the brake)
+the release, the wait and the slower resume follow as after a spasm.
+
 `PassiveStatus` is what the game watches (`HandState.passive`): the run, its phase, the
 reference, the completion time, the stops (servo-side times, exercise time: 0 at
 `t_start_s`) and the holds during waits. It packs into STATUS_FLOATS floats for the
@@ -60,6 +65,8 @@ PHASES = ("pending", "moving", "held", "waiting", "complete")
 MAX_STOPS = 8
 STATUS_FLOATS = 11 + 4 * MAX_STOPS
 TICK_S = 1e-3
+#: The force recorded with a stop the device itself made (a protective stop or e-stop)
+DEVICE_STOP_FORCE = -1.0
 
 
 class DampingEstimate:
@@ -308,6 +315,26 @@ class PassiveController:
                 return
         z = np.zeros(3)
         self.ref = (self.frozen if self.phase != "pending" else self.start, z, z)
+
+    def on_device_stop(self, t: float) -> None:
+        """The device stopped (braked) at servo time t [s]: a moving run holds where its
+        reference was, as for a spasm (a stop with force DEVICE_STOP_FORCE), a waiting one
+        holds again; after the therapist's reset and resume the usual release, wait and
+        slower resume follow. Never resumes by itself: the brake holds until then."""
+        if self.phase == "moving":
+            self._stop_tau = t - self.plan_t0
+            self.frozen = self.plan.sample(self._stop_tau)[0]
+            self.stops.append([t - self.motion.t_start_s, None, None, DEVICE_STOP_FORCE])
+            self.phase, self._under_since = "held", None
+        elif self.phase == "waiting":
+            self.phase, self._under_since = "held", None
+            self.n_holds += 1
+            self.t_last_hold_s = t - self.motion.t_start_s
+        elif self.phase == "held":
+            self._under_since = None  # a release needs readings of a moving device
+        z = np.zeros(3)
+        if self.phase != "pending":
+            self.ref = (self.frozen, z, z)
 
     def force(self, x: Any, v: Any, scale: float = 1.0) -> tuple[float, float, float]:
         """This tick's Cartesian force [N] at handle position x [m], velocity v [m/s]: the

@@ -309,6 +309,7 @@ class ServoCore:
         cfg = self.config
         if period_s is not None and period_s > cfg.overrun_s and self._overrun_matters:
             safety.trip(t, LEVEL_SOFTWARE, Reason.OVERRUN, Status.PROTECTIVE_STOP, period_s)
+        self.backend.servo_time_s = t
         try:
             s = self.backend.read()
         except BackendError as e:  # the backend says which stop (default: a fault)
@@ -345,6 +346,8 @@ class ServoCore:
         # and a game that resumes refreshing mid-fade does not step the force back up
         gain = min(gain, self.gain + dt_tick / cfg.fade_in_s)
         if not safety.may_move:
+            if self.passive is not None:  # the run holds where it was, for a resume
+                self.passive.on_device_stop(t)
             self._hold()
             return
         self.gain = gain

@@ -28,8 +28,11 @@ need the real-time process this scene does not use), and each is an "injected" e
 before the stop it ends in.
 
 Keys (no on-screen buttons: the patient's hand never operates a control): Space (or E)
-is the e-stop (`driver.estop()`; passive mode does
-not resume by itself); Esc (or End) ends the exercise and goes to ``"results"`` with
+is the e-stop (`driver.estop()`); the run holds where it was and never resumes by itself:
+R resets the stop (the brake stays on) and G held 1 s resumes (the run's field sent
+again releases the brake; the servo's run then releases, waits and goes on at the slower
+speed, as after a spasm), as in the games; Esc (or End) ends the exercise and goes to
+``"results"`` with
 ``{"result": {"score": 0, "trials": [], "passive": PassiveResult.to_dict()}, "title":
 "Passive motion", "events": [device stops], ...}``. Drawing only reads state.
 """
@@ -44,6 +47,7 @@ import numpy as np
 import pygame
 
 from device.servo import frame_ticks
+from game.hold import HoldKey
 from game.mapping import ScreenView
 from game.render import common
 from game.scenes import MAX_CATCH_UP_FRAMES, Scene, Transition, draw_keys
@@ -51,6 +55,7 @@ from game.tasks.base import FRAME_S
 from therapy.passive import PassiveParams, PassiveRun
 
 TITLE = "Passive motion"
+KEYS = "Space: STOP  ·  R: reset  ·  hold G 1 s: resume  ·  Esc: end the exercise"
 #: hand positions kept for the exercise's trail (one per frame: 3 min at 60 Hz)
 TRAIL_FRAMES = 60 * 180
 #: empty space around the path in the plane view [m]
@@ -123,6 +128,7 @@ class PassiveScene(Scene):
         self.payload = dict(payload)
         self.error: str | None = None
         self.realtime = False
+        self.resume_key = HoldKey(pygame.K_g)
         self.driver: Any = None
         self.run: PassiveRun | None = None
         self._summary: dict[str, Any] | None = None
@@ -163,7 +169,8 @@ class PassiveScene(Scene):
                 faults = [f for f in app.inject if f.kind not in REALTIME_KINDS]
                 if faults:  # --inject: fired at their tick, as in a headless passive run
                     self.driver = LockstepInjector(self.driver, faults, app.device)
-            self.run = PassiveRun(self.params, self.driver, vp)
+            # the therapist may reset and resume after a device stop, as in the games
+            self.run = PassiveRun(self.params, self.driver, vp, resumable=True)
             self.approach_trail.append(np.array(self.run.hand.position))
         self.device = None if self.run is None else self.run.hand
         self._path = None if self.run is None else self.run.path_points()
@@ -200,6 +207,11 @@ class PassiveScene(Scene):
         self._n_events = len(run.events)
 
     def update(self, dt: float) -> Transition | None:
+        run = self.run
+        if run is None or not run.device_stopped:
+            self.resume_key.cancel()  # a hold counts only while the robot is stopped
+        elif self.resume_key.update(dt):
+            run.resume()
         self.acc = min(self.acc + dt, MAX_CATCH_UP_FRAMES * FRAME_S)
         while self.acc >= FRAME_S - 1e-9:
             self.frame()
@@ -207,13 +219,17 @@ class PassiveScene(Scene):
         return None
 
     def handle(self, event: pygame.event.Event) -> Transition | None:
+        if self.resume_key.handle(event):
+            return None
         key = None
         if event.type == pygame.KEYDOWN:
-            key = {pygame.K_SPACE: "estop", pygame.K_e: "estop",
+            key = {pygame.K_SPACE: "estop", pygame.K_e: "estop", pygame.K_r: "reset",
                    pygame.K_ESCAPE: "end"}.get(event.key)
         if key == "estop" and self.driver is not None and not self._closed:
             self.driver.estop()
             self.device = self.driver.read()
+        elif key == "reset" and self.driver is not None and not self._closed:
+            self.driver.reset()  # the brake stays on: the resume releases it
         elif key == "end":
             return Transition("results", self.summary())
         return None
@@ -329,10 +345,10 @@ class PassiveScene(Scene):
         common.text(surface, a, f"{names[0]} to the right, {names[1]} up",
                     (x0 + 10, y1 - 30), 22, common.MUTED)
         self._side(surface)
-        draw_keys(surface, a, "Space: STOP  ·  Esc: end the exercise")
-        if self.device.status != "ok":
+        draw_keys(surface, a, KEYS, self.resume_key.progress)
+        if self.device.status != "ok" or self.run.device_stopped:
             common.banner(surface, a, f"Robot stopped ({self.device.status.replace('_', ' ')})"
-                          ": passive mode does not resume by itself", common.BAD)
+                          ": R resets, hold G 1 s to resume", common.BAD)
 
     def _header(self, surface: pygame.Surface) -> None:
         a = self.app.assets
@@ -367,6 +383,8 @@ class PassiveScene(Scene):
             detail = f"Resuming in {max(0.0, left):.1f} s at {p.slow_factor:g}× speed"
         elif state == "finished":
             detail = f"Path completed in {run.completion_time_s:.1f} s"
+        elif state == "stopped" and run.device_stopped and not run.done:
+            detail = "Holding, brake on: R, then hold G"
         elif state == "stopped":
             detail = {"device_stop": "The robot stopped (brake on)",
                       "timeout": "Not completed in time",
@@ -388,10 +406,11 @@ class PassiveScene(Scene):
         common.text(surface, a, f"0 … {full:g} N (device stop)", (x, y + 60), 20, common.MUTED)
         y += 100
         n = len(run.stops)
-        common.text(surface, a, f"spasm holds: {n}", (x, y), 28)
+        common.text(surface, a, f"holds: {n}", (x, y), 28)
         if n:
             s = run.stops[-1]
-            common.text(surface, a, f"last at {s['t_stop']:.1f} s ({s['force_n']:.0f} N)",
+            why = "robot stop" if s["force_n"] is None else f"{s['force_n']:.0f} N"
+            common.text(surface, a, f"last at {s['t_stop']:.1f} s ({why})",
                         (x, y + 30), 22, common.MUTED)
         common.text(surface, a, f"wait {p.wait_s:g} s, then {p.slow_factor:g}× speed",
                     (x, y + 60), 22, common.MUTED)

@@ -54,6 +54,7 @@ from device.fields import (
     TrackingFeedforward,
 )
 from device.passive_motion import (
+    DEVICE_STOP_FORCE,
     RELEASE_CONFIRM_S,  # noqa: F401  (part of this module's contract: the release rule)
     DampingEstimate,
     PassiveMotion,
@@ -216,7 +217,7 @@ class PassiveRun:
 
     def __init__(self, params: PassiveParams, driver: Any, patient: Any = None,
                  safety: SafetyConfig | None = None, max_time_s: float | None = None,
-                 sample_ticks: int = SAMPLE_TICKS) -> None:
+                 sample_ticks: int = SAMPLE_TICKS, resumable: bool = False) -> None:
         t_wall = time.perf_counter()
         self.params = params
         self.driver = driver
@@ -251,6 +252,10 @@ class PassiveRun:
         self.run_id = float(round(self.t_start * 1e3)) + 1.0
         self.motion: PassiveMotion | None = None
         self._holds = 0
+        #: a device stop does not end the run: the therapist may reset and resume it (the
+        #: window); headless runs end in it (`resumable` False)
+        self.resumable = resumable
+        self._device_stopped = False
         self._settle()  # no approach needed: the exercise starts at once
         self._wall_s = time.perf_counter() - t_wall
 
@@ -267,7 +272,14 @@ class PassiveRun:
     def state(self) -> str:
         if self._phase == "ended":
             return "finished" if self.end_reason == "complete" else "stopped"
+        if self._device_stopped:
+            return "stopped"
         return _DISPLAY[self._phase]
+
+    @property
+    def device_stopped(self) -> bool:
+        """The device is stopped or braked and the run waits for a resume."""
+        return self._device_stopped
 
     @property
     def t_exercise(self) -> float:
@@ -371,6 +383,21 @@ class PassiveRun:
         self._refresh()
 
     def _refresh(self) -> None:
+        if self._device_stopped:  # the brake holds: only a resume sends the field again
+            self.driver.keepalive()
+            return
+        self._send_field()
+
+    def resume(self) -> None:
+        """The therapist's resume of a resumable run after a device stop: reset the stop
+        and send the run's field again, which releases the brake; the servo's run then
+        releases, waits and resumes at the slower speed as after a spasm. A no-op unless
+        the device is stopped and the servo has the run."""
+        if self._device_stopped and self.motion is not None and not self.done:
+            self.driver.reset()
+            self._send_field()
+
+    def _send_field(self) -> None:
         lo, hi = self.robot.workspace_box()
         k_wall = min(WALL_N_PER_M, 0.6 * self.robot.max_stiffness_n_per_m)
         self.driver.set_field(GravityCompensation()
@@ -430,10 +457,8 @@ class PassiveRun:
             return
         t_wall = time.perf_counter()
         self.hand = hand = self.driver.read()
-        if hand.status != "ok":
-            self._event(hand.t, "device_stop", f"device {hand.status}: {hand.reason}; "
-                                               "passive mode does not resume by itself")
-            self._end("device_stop")
+        if self._device_stop():
+            pass
         else:
             self._settle()
             if self._phase == "approach":
@@ -454,10 +479,7 @@ class PassiveRun:
                                refresh=self._k % REFRESH_TICKS == 0)
         self.hand = hand = self.driver.step(1)
         self._k += 1
-        if hand.status != "ok":
-            self._event(hand.t, "device_stop", f"device {hand.status}: {hand.reason}; "
-                                               "passive mode does not resume by itself")
-            self._end("device_stop")
+        if self._device_stop():
             return
         self._watch()
         if not self.done and hand.t - self.t_start > self.max_time_s:
@@ -490,6 +512,24 @@ class PassiveRun:
             samples["tau"].append(np.array(hand.tau))
             samples["moving"].append(self._phase == "moving")
 
+    def _device_stop(self) -> bool:
+        """Whether the device is stopped now (an event at its onset): a run that is not
+        `resumable`, or one still approaching the start, ends in it; a resumable one waits
+        for the therapist's reset and resume, its servo run holding meanwhile."""
+        hand = self.hand
+        if hand.status == "ok" and not (self._device_stopped and hand.holding):
+            self._device_stopped = False
+            return False
+        if not self._device_stopped and hand.status != "ok":
+            self._device_stopped = True
+            then = ("passive mode does not resume by itself"
+                    if not (self.resumable and self.motion is not None)
+                    else "holding; reset and resume to go on")
+            self._event(hand.t, "device_stop", f"device {hand.status}: {hand.reason}; {then}")
+            if not (self.resumable and self.motion is not None):
+                self._end("device_stop")
+        return True
+
     def _watch(self) -> None:
         """Take in the servo's status of this run (`HandState.passive`): its stops,
         releases, resumes and holds as events at the servo's own times, its phase, and
@@ -502,9 +542,13 @@ class PassiveRun:
         for i, (t_stop, t_rel, t_res, force) in enumerate(st.stops):
             idx = base + i
             while len(self.stops) <= idx:
+                by_device = force == DEVICE_STOP_FORCE
                 self.stops.append({"t_stop": round(t_stop, 4), "t_release": None,
-                                   "t_resume": None, "force_n": round(force, 2)})
-                self._event(t0 + t_stop, "stop", f"force {force:.1f} N > {limit:g} N: holding")
+                                   "t_resume": None,
+                                   "force_n": None if by_device else round(force, 2)})
+                if not by_device:  # a device stop has its own event (device_stop)
+                    self._event(t0 + t_stop, "stop",
+                                f"force {force:.1f} N > {limit:g} N: holding")
             d = self.stops[idx]
             if t_rel is not None and d["t_release"] is None:
                 d["t_release"] = round(t_rel, 4)

@@ -268,6 +268,8 @@ class EmulatedCanBackend(Backend):
             self.faults_made.append((fault, what))
 
     def _hand_over(self) -> None:
+        if self.emulator is not None:  # the tick's servo time, for a scheduled pulse
+            self.emulator.backend.servo_time_s = self.servo_time_s
         if self._human_pending and self.emulator is not None:
             # the emulator is idle here (the previous step's frames are all in), so the
             # hand applies from the coming step on, as `SimBackend.set_human` does

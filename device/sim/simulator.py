@@ -176,9 +176,9 @@ class SimBackend(Backend):
             fx, fy, fz = fx * s, fy * s, fz * s
         out = [fx - bp * v0, fy - bp * v1, fz - bp * v2]
         pulse = self._pulse
-        if pulse is not None:  # a scheduled spasm, at this step's own time
+        if pulse is not None:  # a scheduled spasm, at the servo time of this step's tick
             t_on, dur, ramp, force, ux, uy, uz = pulse
-            g = force * pulse_envelope(self.t, t_on, dur, ramp)
+            g = force * pulse_envelope(self.servo_time_s, t_on, dur, ramp)
             if g != 0.0:
                 out = [out[0] + g * ux, out[1] + g * uy, out[2] + g * uz]
         return out

@@ -92,8 +92,9 @@ def test_a_short_line_completes_like_the_headless_run(app: App) -> None:
 
 def test_an_injected_fault_ends_the_exercise_in_its_stop_as_headless(app: App) -> None:
     """`--inject nan-sensor@2.6` in the window's passive exercise (it was ignored there):
-    the device stops on the tick of the injection, as the headless passive run, and the
-    results get an "injected" event before the stop."""
+    the device stops on the tick of the injection, as the headless passive run, the run
+    holds for the therapist (as after any device stop in the window), and the results get
+    an "injected" event before the stop."""
     from device.faults import parse_inject
     from device.state import Reason
 
@@ -102,7 +103,7 @@ def test_an_injected_fault_ends_the_exercise_in_its_stop_as_headless(app: App) -
     app.inject = parse_inject("nan-sensor@2.6")
     scene = enter(app, {**LINE, "patient": "healthy"})
     run_to_end(app, scene)
-    assert scene.run.done and scene.run.end_reason != "complete"
+    assert scene.run.device_stopped and scene.run.completion_time_s is None
     assert scene.run.hand.events[-1].reason is Reason.SENSOR_NONFINITE
     assert scene.run.hand.events[-1].t == pytest.approx(2.6, abs=1e-9)
     assert headless["stop"]["after_injection_ms"] == 0
@@ -127,8 +128,8 @@ def test_space_stops_the_device(app: App) -> None:
     assert scene.run.state == "moving" and not scene.run.approaching
     key(app, pygame.K_SPACE)
     app.frame(FRAME_S)
-    run = scene.run
-    assert run.done and run.state == "stopped" and run.end_reason == "device_stop"
+    run = scene.run  # it holds for the therapist's reset and resume (see below)
+    assert run.device_stopped and not run.done and run.state == "stopped"
     assert run.hand.status == "estop" and run.hand.holding
     assert scene.driver.read().status == "estop"
     assert run.completion_time_s is None
@@ -317,3 +318,35 @@ def test_draws_at_any_size(app: App, size) -> None:
     cx, cy = view.px(float(d @ u), float(d @ v))
     ring = shots[2][cx - 30:cx + 31, cy - 30:cy + 31].reshape(-1, 3)
     assert np.any(np.all(ring == (200, 120, 0), axis=1))  # common.WARN: holding
+
+
+def test_an_estop_holds_the_run_and_the_therapists_resume_goes_on_slower(app: App) -> None:
+    """Space mid-path: the robot brakes and the run holds (it never resumes by itself,
+    even after R); R then G held 1 s: the field goes out again, the servo's run releases,
+    waits and goes on at the slower speed, and the path completes."""
+    scene = enter(app, {"path": "line", "size_m": 0.1, "period_s": 4.0, "wait_s": 1.0,
+                        "patient": "healthy"})
+    while scene.run.approaching or scene.run.t_exercise < 1.0:
+        app.frame(FRAME_S)
+    key(app, pygame.K_SPACE)
+    for _ in range(60):
+        app.frame(FRAME_S)
+    assert scene.run.device_stopped and not scene.run.done and scene.run.state == "stopped"
+    key(app, pygame.K_r)
+    for _ in range(120):  # reset alone: still braked, nothing moves
+        app.frame(FRAME_S)
+    assert scene.run.device_stopped and scene.device.holding
+    app.process(pygame.event.Event(pygame.KEYDOWN, {"key": pygame.K_g, "mod": 0,
+                                                    "unicode": "g"}))
+    for _ in range(70):  # held 1 s: the resume
+        app.frame(FRAME_S)
+    app.process(pygame.event.Event(pygame.KEYUP, {"key": pygame.K_g, "mod": 0}))
+    run_to_end(app, scene)
+    assert scene.run.state == "finished"
+    (stop,) = scene.run.stops
+    assert stop["force_n"] is None  # the device's stop, not a spasm
+    assert stop["t_resume"] - stop["t_release"] == pytest.approx(1.0, abs=2e-3)
+    # stopped 1 s into the 4 s line: the remaining 3 s at half speed after the resume
+    assert scene.run.completion_time_s == pytest.approx(stop["t_resume"] + 6.0, abs=0.05)
+    kinds = [e["type"] for e in scene.run.events]
+    assert kinds.count("device_stop") == 1 and "resume" in kinds

@@ -28,10 +28,11 @@ def test_lockstep_and_realtime_agree_on_the_stop_and_the_completion(device):
     assert abs(a["t_release"] - b["t_release"]) <= STOP_S
     assert abs(a["t_resume"] - b["t_resume"]) <= STOP_S
     assert abs(lock["completion_time_s"] - real["completion_time_s"]) <= COMPLETION_S
-    # the seed's rules in both: the resume a wait after the release, the rest slower
-    for out in (lock, real):
+    # the seed's rules in both: the resume a wait after the release (to the tick in
+    # lockstep; the real-time loop may miss a period of the 1 ms grid now and then)
+    for out, tol in ((lock, 1e-3), (real, STOP_S)):
         s = out["stops"][0]
-        assert s["t_resume"] - s["t_release"] == pytest.approx(PARAMS.wait_s, abs=1e-3)
+        assert s["t_resume"] - s["t_release"] == pytest.approx(PARAMS.wait_s, abs=tol + 1e-9)
 
 
 def test_realtime_refuses_what_it_cannot_do():
