@@ -8,7 +8,8 @@ through J⁺, so the feedforward's joint velocity is not zero): one with passive
 tracking field (gravity compensation, the play area's walls, the tracking spring) and one
 with the same field plus a `TrackingFeedforward` of a reference at 0.1 m/s and 0.5 m/s².
 A third core runs the exercise itself (`device.passive_motion.PassiveMotion`: a 40 cm
-circle in 32 s, the servo's controller advancing its plan, its spring, compensation and
+circle on rehab3d, 16 cm on the exoskeletons, in 120 s so that it moves all through the
+timed ticks; the servo's controller advancing its plan, its spring, compensation and
 feedforward every tick) and publishes its status as the real-time process does
 (`PassiveStatus.pack`). Their ticks are timed interleaved (N ticks each after 1 000
 warm-up ticks), and one `pin.aba` on the robot-plus-arm model between them as the
@@ -72,8 +73,10 @@ def measure(robot_name: str, n: int = N) -> dict[str, float | str]:
 
     lo, hi = robot.workspace_box()
     size = 0.40 if robot_name == "rehab3d" else 0.16
-    motion = PassiveMotion(1.0, "circle", "xy", tuple(0.5 * (lo + hi)), size,
-                           32.0 * size / 0.40, 0.0, 60.0, 4.0, 0.5, 960.0, 40.0, 20.0)
+    # a period longer than the timed ticks, so the run is moving all along (the cost does
+    # not depend on the speed)
+    motion = PassiveMotion(1.0, "circle", "xy", tuple(0.5 * (lo + hi)), size, 120.0, 0.0,
+                           60.0, 4.0, 0.5, 960.0, 40.0, 20.0)
     fields = (*fields, GravityCompensation() + BoxWall(tuple(lo - 0.01), tuple(hi + 0.01),
                                                        600.0, 1.0) + motion)
     cores = []

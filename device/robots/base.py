@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 import pinocchio as pin
 
+from device.linalg3 import solve3
 from device.passivity import passivity_bound_n_per_m
 
 ASSETS = Path(__file__).resolve().parents[2] / "assets" / "robots"
@@ -108,6 +109,7 @@ class Robot:
             m0 = m.copy()
             m0.gravity = pin.Motion.Zero()
             self._ff[with_arm] = (m0, m0.createData())
+        self._zero_v = np.zeros(model.nv)
         if not model.existFrame(spec.handle_frame):
             raise ValueError(f"{spec.name}: handle frame {spec.handle_frame!r} not in model")
         self.handle_id = model.getFrameId(spec.handle_frame)
@@ -223,13 +225,12 @@ class Robot:
         arm when `arm`: M·q̈_d + C·q̇_d, the rotors' armature included) + b·q̇_d +
         c·tanh(q̇_d/ε)."""
         model, data = self._ff[bool(arm)]
-        JJt = J @ J.T
-        qd = J.T @ np.linalg.solve(JJt, np.asarray(v_ref, dtype=float))
-        zero = np.zeros(self.nv)
-        pin.forwardKinematics(model, data, q, qd, zero)
+        JJt = np.dot(J, J.T)
+        qd = np.dot(J.T, solve3(JJt, np.asarray(v_ref, dtype=float)))
+        pin.forwardKinematics(model, data, q, qd, self._zero_v)
         drift = pin.getFrameClassicalAcceleration(model, data, self.handle_id,
                                                   pin.LOCAL_WORLD_ALIGNED).linear
-        qdd = J.T @ np.linalg.solve(JJt, np.asarray(a_ref, dtype=float) - drift)
+        qdd = np.dot(J.T, solve3(JJt, np.asarray(a_ref, dtype=float) - drift))
         tau = pin.rnea(model, data, q, qd, qdd)
         return tau + self.viscous * qd + self.coulomb * np.tanh(qd / friction_v_eps_rad_s)
 
