@@ -83,7 +83,7 @@ class AssessScene(Scene):
         from device.robots import load_robot
         from device.servo import LockstepDriver
         from therapy.impairments import parse_patient_spec
-        from therapy.passive import passive_backend, passive_patient
+        from therapy.passive import PASSIVE_DEVICES, passive_backend, passive_patient
         from therapy.spasticity import AssessmentRun, AssessParams, _protocol_dict, stretch_plan
 
         params = self.PROTOCOL or AssessParams()
@@ -91,9 +91,14 @@ class AssessScene(Scene):
             spec = parse_patient_spec(who)
             robot = load_robot(self.robot_name)
             stretch_plan(params, robot)
+            if self.app.device not in PASSIVE_DEVICES:
+                raise ValueError(
+                    f"the assessment runs on {', '.join(PASSIVE_DEVICES)}, not "
+                    f"{self.app.device!r}: its stretches are stepped tick by tick in the "
+                    f"game, not yet in the real-time servo process that real drives need")
             backend = passive_backend(robot, self.app.seed, self.app.device)
         except ValueError as e:
-            self.error = str(e).replace("passive mode runs", "the assessment runs")
+            self.error = str(e)
             self.layout(self.app.size)
             return
         self.spec = str(spec)

@@ -677,8 +677,7 @@ def passive_patient(spec: Any, robot: Any, seed: int = 0,
                           impairments=[relaxed, *impairments])
 
 
-#: The devices a passive run can use: it steps its driver tick by tick (spasm detection
-#: within one servo tick), so only the lockstep ones (`device.servo.LOCKSTEP_DEVICES`).
+#: The simulated devices a lockstep passive run (headless, or the window on them) steps.
 PASSIVE_DEVICES = ("sim", "can-emu")
 #: How a headless passive run steps its device: in lockstep (tick by tick, faster than
 #: real time, deterministic) or in wall-clock time through the real-time servo process.
@@ -696,8 +695,8 @@ def passive_backend(robot: Any, seed: int, device: str = "sim") -> Any:
 
     if device not in PASSIVE_DEVICES:
         raise ValueError(f"passive mode runs on {', '.join(PASSIVE_DEVICES)}, not "
-                         f"{device!r}: it steps the servo tick by tick in its own thread, "
-                         f"which real hardware's real-time servo process does not offer")
+                         f"{device!r}, headless and in lockstep: on real drives it runs in "
+                         f"the window (--device can), through the real-time servo process")
     return lockstep_backend(robot, device, seed)
 
 

@@ -153,9 +153,10 @@ def test_with_the_spasm_the_tracking_still_beats_the_paper():
     assert r.max_joint_error_deg[1] < 0.48 and r.max_joint_error_deg[2] < 0.22
 
 
-def test_passive_mode_runs_on_the_lockstep_devices_only():
-    """The tracking spring is local (the AK motors render it in their own loop too); the
-    run needs a lockstep device: sim or can-emu; real hardware is refused with why."""
+def test_headless_passive_mode_takes_the_simulated_devices():
+    """The approach's tracking spring is local (the AK motors render it in their own loop
+    too); a headless run takes a simulated device, sim or can-emu; real drives are
+    refused with where they do run (the window, through the real-time servo)."""
     from device.fields import Spring
     from therapy.passive import PASSIVE_DEVICES, _tracking_field, passive_backend
 
