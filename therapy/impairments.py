@@ -271,9 +271,10 @@ def check_no_overlap(spasms: Sequence[Spasm]) -> None:
                              f"({a.at_s:g} s to {a.end_s:g} s); spasms must not overlap")
 
 
-#: A scheduled spasm is handed to the plant this long [s] before its onset (more than a
-#: game frame, so that no frame falls between the hand-over and the onset).
-SCHEDULE_LOOKAHEAD_S = 0.05
+#: A scheduled spasm is handed to the plant this long [s] before its onset: many game
+#: frames, so that a game held up (a busy machine) still hands it over in time; its
+#: direction is fixed then (0.25 s of a 0.05 m/s circle of 20 cm radius turns it 0.06 rad).
+SCHEDULE_LOOKAHEAD_S = 0.25
 
 
 class SpasmResistance:
