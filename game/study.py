@@ -67,6 +67,10 @@ class StudyError(RuntimeError):
 
 
 # ----------------------------------------------------------------------- one run
+#: After a run's time limit, the alarm repeats this often [s] until the run has stopped.
+ALARM_REPEAT_S = 0.1
+
+
 class RunTimeout(Exception):
     """A run exceeded its wall-time limit."""
 
@@ -97,7 +101,9 @@ def execute_run(payload: dict[str, Any]) -> dict[str, Any]:
             raise RunTimeout(f"run exceeded its {timeout:g} s wall-time limit")
 
         previous = signal.signal(signal.SIGALRM, on_alarm)
-        signal.setitimer(signal.ITIMER_REAL, timeout)
+        # and again every ALARM_REPEAT_S after: an alarm that lands while Python runs a
+        # finalizer (a `__del__`, a weakref callback) has its exception ignored there
+        signal.setitimer(signal.ITIMER_REAL, timeout, ALARM_REPEAT_S)
     t0 = time.perf_counter()
     try:
         out = run_headless_session(
@@ -108,7 +114,7 @@ def execute_run(payload: dict[str, Any]) -> dict[str, Any]:
             aan=payload.get("aan") or None)
     finally:
         if armed:
-            signal.setitimer(signal.ITIMER_REAL, 0.0)
+            signal.setitimer(signal.ITIMER_REAL, 0.0, 0.0)
             signal.signal(signal.SIGALRM, previous)
     trials = out["trials"]
     n = len(trials)
