@@ -1,35 +1,37 @@
-"""The passive motion mode of seed 000: the robot moves the arm along a path and yields to
-spasms (`000_8f88779017f90984.txt`, sections 3.2 and 4).
+"""The passive motion mode of seed 000, the game's side: the robot moves the arm along a
+path and yields to spasms (`000_8f88779017f90984.txt`, sections 3.2 and 4).
 
-Owns `PassiveParams` (path, plane, size, period, force limit, wait, slow factor, and the
-tracking controller's gains), their validation, `PassiveRun`, one passive exercise on a
-lockstep device driver stepped by its caller (`step(ticks)`, one servo tick at a time:
-the window steps it 16 or 17 ticks per 60 Hz frame), and `run_passive`, the loop that
-steps it to the end and returns its `PassiveResult` (completion time, stops, tracking
-errors, events, and the sampled signals for plots).
+Owns `PassiveParams` (path, plane, size, period, force limit, wait, slow factor) and their
+validation, `PassiveRun` (one exercise: the approach to the path's start, the hand-over
+to the servo, watching it, ending it), `run_passive` (a lockstep loop over it),
+`run_realtime` (a wall-clock loop over it on the real-time driver) and the headless
+contract `run_headless_passive` (`--driver lockstep|realtime`).
 
-Behaviour (seed 000, section 3.2; defaults from there: 60 N, 4 s, half speed):
-- The path and its timing come from `device.paths` (smooth, corners at rest: each
-  straight move is minimum-jerk, so velocity and acceleration are continuous and zero
-  at every corner and turn-back, and the period is kept). The robot tracks the moving
-  reference with a stiff task-space spring-damper (`Spring` with the reference's
-  position and velocity, refreshed every 16 ms and extrapolated by the servo in
-  between) under three model terms: gravity compensation of the device and the arm;
-  the computed-torque feedforward of the reference's motion (`TrackingFeedforward`: the
-  servo's Pinocchio `rnea` on the robot-plus-arm model, with the joints' friction); and
-  the arm's estimated viscous resistance carried at the reference's velocity
-  (`DampingEstimate`, during the exercise), all inside the play area's walls.
-- When the measured interaction force exceeds the force limit, the set point freezes
-  where it is, on the path, and the robot holds it (the same tick's reading is the one
-  that stops it: within one servo tick of the crossing). The patient's push deflects the
-  compliant handle; it returns to the frozen set point once the push ends.
-- When the force is back under the limit (the release), the robot waits `wait_s` and then
-  resumes along the remaining path from rest at `slow_factor` × the previous speed.
-  Further spasms are handled the same way, each slowing the rest again. A force over the
-  limit during the wait restarts the wait from the next release.
-- A force above the device's own protective stop (120 N) is the safety layer's: the
-  device brakes and holds and passive mode does not resume by itself (the run ends with
-  the device's stop in its events).
+The exercise itself runs in the servo (`device.passive_motion`: `PassiveMotion` is the
+data, the servo's `PassiveController` the rules), tick by tick, in every driver:
+- the path and its timing come from `device.paths` (smooth, corners at rest: each
+  straight move is minimum-jerk, so velocity and acceleration are continuous and zero at
+  every corner and turn-back, and the period is kept). The robot tracks it with a stiff
+  spring-damper under three model terms: gravity compensation of the device and the arm,
+  the computed-torque feedforward of the reference's motion (Pinocchio `rnea` on the
+  robot-plus-arm model, with the joints' friction), and the arm's estimated viscous
+  resistance carried at the reference's velocity, inside the play area's walls;
+- on the tick whose reading exceeds the force limit the set point freezes on the path
+  and the robot holds it. The force back under the limit for 0.1 s is the release; the
+  robot waits `wait_s` and resumes along the rest of the path at `slow_factor` × the
+  previous speed. Further spasms are handled the same way, each slowing the rest again,
+  and a force over the limit during the wait holds again;
+- a device stop (a force over the device's own 120 N stop, an e-stop) is the safety
+  layer's: the device brakes, the servo's run holds, and passive mode never resumes by
+  itself. Headless, the run ends there. In the window (`resumable`), the therapist's reset
+  and resume (the run's field sent again) release the brake, and the release, the wait
+  and the slower resume follow.
+
+The game side brings the handle to the path's start (a 2 s minimum-jerk approach with
+its own spring and feedforward), hands the run to the servo 50 ms before the start, at
+rest, then refreshes it, lets the virtual patient act (its spasms scheduled in the
+simulated plant, `HumanInput.pulse`), samples the signals and turns the servo's status
+(`HandState.passive`) into stops and events at the servo's own times.
 
 Before any motion the request is refused (`ValueError`, with the reason) when a value is
 out of range, the path leaves the robot's workspace or joint limits, or it would need more
@@ -201,12 +203,14 @@ _DISPLAY = {"approach": "moving", "moving": "moving", "held": "holding",
 
 
 class PassiveRun:
-    """One passive exercise on a lockstep `driver` (open, its robot at rest), stepped by
-    the caller: `step(ticks)` advances the device by that many servo ticks, doing per tick
-    exactly what `run_passive`'s loop does (that function is a loop over this object, so
-    both give bit-identical results). An optional virtual patient acts (`act(hand, None)`)
-    at every reference refresh. Refused at construction, before any motion, if the
-    request is invalid (see `make_plan`).
+    """One passive exercise on an open `driver` (its robot at rest). On a lockstep driver
+    the caller steps it: `step(ticks)` advances the device by that many servo ticks, doing
+    per tick exactly what `run_passive`'s loop does (that function is a loop over this
+    object, so both give bit-identical results). On the real-time driver the caller calls
+    `poll()` once a frame (`run_realtime`). An optional virtual patient acts
+    (`act(hand, None)`) at every refresh. `resumable`: a device stop holds the run for the
+    therapist's `resume()` instead of ending it. Refused at construction, before any
+    motion, if the request is invalid (see `make_plan`).
 
     For display: `state` (one of `STATES`), `approaching` (moving to the path's start,
     before the exercise's clock starts), `t_exercise` [s], `reference` (the set point [m]
