@@ -173,6 +173,28 @@ def _not_there(path: Any, kind: str) -> str | None:
     return None if ok else ""
 
 
+def check_output_args(parser: argparse.ArgumentParser, json_path: str | None,
+                      db: str | None, record_as: str | None) -> None:
+    """Refuse (the parser's error, exit 2), before anything runs, a `--json` file that
+    cannot be written, a `--db` in a directory that is not there, and `--record-as`
+    without `--db`."""
+    from pathlib import Path
+
+    if json_path:
+        from game.session import check_json_path
+
+        try:
+            check_json_path(json_path)
+        except ValueError as exc:
+            parser.error(str(exc))
+    if db:
+        why = _not_there(Path(db).parent, "dir")
+        if why is not None:
+            parser.error(f"--db {db}: {why or f'directory {Path(db).parent} does not exist'}")
+    if record_as is not None and not db:
+        parser.error("--record-as needs --db PATH")
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(description="Robot-assisted upper-limb therapy games")
     p.add_argument("--headless", action="store_true",
@@ -517,22 +539,7 @@ def main(argv: list[str] | None = None) -> int:
         return study_main(argv[1:])
     parser = build_parser()
     args = parser.parse_args(argv)
-    if args.json:
-        from game.session import check_json_path
-
-        try:
-            check_json_path(args.json)
-        except ValueError as exc:
-            parser.error(str(exc))
-    if args.db:
-        from pathlib import Path
-
-        why = _not_there(Path(args.db).parent, "dir")
-        if why is not None:
-            parser.error(f"--db {args.db}: "
-                         f"{why or f'directory {Path(args.db).parent} does not exist'}")
-    if args.record_as is not None and not args.db:
-        parser.error("--record-as needs --db PATH")
+    check_output_args(parser, args.json, args.db, args.record_as)
     if args.inject is not None:
         from device.faults import check_supported, parse_inject
 

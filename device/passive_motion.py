@@ -49,7 +49,14 @@ from typing import Any, ClassVar
 import numpy as np
 
 from device import paths
-from device.fields import MAX_DAMPING_NS_PER_M, MAX_STIFFNESS_N_PER_M, Field, Vec, _vec
+from device.fields import (
+    MAX_DAMPING_NS_PER_M,
+    MAX_STIFFNESS_N_PER_M,
+    Field,
+    Vec,
+    _in_range,
+    _vec,
+)
 
 #: The force must stay under the limit this long [s] to count as released.
 RELEASE_CONFIRM_S = 0.1
@@ -58,6 +65,9 @@ RELEASE_CONFIRM_S = 0.1
 COMP_TAU_S = 1.0
 COMP_MAX_DAMPING_NS_PER_M = 60.0
 COMP_MAX_N = 10.0
+#: The tracking spring's force never exceeds this fraction of the device's interaction-
+#: force stop (the servo's passive run; the game's approach to the start too).
+TRACK_MAX_FORCE_FRACTION = 0.8
 #: The weight [m²/s] a prior estimate of the damping starts with (1 s at ~3 cm/s).
 PRIOR_WEIGHT = 1e-3
 PHASES = ("pending", "moving", "held", "waiting", "complete")
@@ -107,18 +117,6 @@ def compensation_force_n(damping_ns_per_m: float, v_ref: Any, force_limit_n: flo
     return (fx * s, fy * s, fz * s)
 
 
-def _number(name: str, value: object, lo: float, hi: float, *, lo_open: bool = False
-            ) -> float:
-    try:
-        x = float(value)  # type: ignore[arg-type]
-    except (TypeError, ValueError):
-        x = math.nan
-    if not (math.isfinite(x) and (x > lo if lo_open else x >= lo) and x <= hi):
-        rng = f"{'(' if lo_open else '['}{lo:g}, {hi:g}]"
-        raise ValueError(f"PassiveMotion.{name} must be finite and in {rng}, got {value!r}")
-    return x
-
-
 @dataclass(frozen=True)
 class PassiveMotion(Field):
     """One passive exercise as data (module docstring): the path (`device.paths` names:
@@ -164,8 +162,8 @@ class PassiveMotion(Field):
                                     ("damping_ns_per_m", 0.0, MAX_DAMPING_NS_PER_M, False),
                                     ("damping_prior_ns_per_m", 0.0,
                                      COMP_MAX_DAMPING_NS_PER_M, False)):
-            object.__setattr__(self, name, _number(name, getattr(self, name), lo, hi,
-                                                   lo_open=open_))
+            object.__setattr__(self, name, _in_range(
+                f"PassiveMotion.{name}", getattr(self, name), lo, hi, "", lo_open=open_))
 
     def force(self, x: Vec, v: Vec, t: float) -> Vec:
         """No force of its own: the servo's `PassiveController` renders it."""

@@ -64,7 +64,7 @@ import numpy as np
 from device.backend import Backend, BackendError, HumanInput
 from device.fields import Field, FieldSet, as_field_set, check_stiffness
 from device.linalg3 import solve3
-from device.passive_motion import PassiveController
+from device.passive_motion import TRACK_MAX_FORCE_FRACTION, PassiveController
 from device.passivity import (
     ENERGY_TANK_J,
     STIFFNESS_MARGIN,
@@ -130,8 +130,6 @@ def null_space_torque(J: np.ndarray, q: np.ndarray, v: np.ndarray, q_rest: np.nd
     return tau0 - np.dot(J.T, np.array(y))
 
 
-#: A passive run's tracking spring is capped at this fraction of the interaction-force stop.
-PASSIVE_FORCE_FRACTION = 0.8
 #: A new field that differs from the one it replaces by at most this much [N] at the last
 #: reading is a refresh: no cross-fade (`ServoCore.set_field`). 0.25 N is below the
 #: ~0.5 N a hand resolves at the arm's forces (a 7–10 % Weber fraction at 5 N).
@@ -227,7 +225,7 @@ class ServoCore:
         if motion is None:
             ctrl = None
         elif ctrl is None or ctrl.motion != motion:  # the same data re-sent: the same run
-            ctrl = PassiveController(motion, PASSIVE_FORCE_FRACTION * self.config.force_limit_n)
+            ctrl = PassiveController(motion, TRACK_MAX_FORCE_FRACTION * self.config.force_limit_n)
         if self.safety.may_move:
             # fade from exactly what the device renders now — also in the middle of an
             # earlier fade — to the new field: the step between them, evaluated at the

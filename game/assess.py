@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import argparse
 import sys
-from pathlib import Path
 
 
 def _speeds(value: str) -> tuple[float, ...]:
@@ -58,23 +57,11 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def assess_main(argv: list[str]) -> int:
-    from main import _not_there, db_errors, refuse_db
+    from main import check_output_args, db_errors, refuse_db
 
     p = build_parser()
     args = p.parse_args(argv)
-    from game.session import check_json_path
-
-    try:
-        check_json_path(args.json)
-    except ValueError as exc:
-        p.error(str(exc))
-    if args.db:
-        why = _not_there(Path(args.db).parent, "dir")
-        if why is not None:
-            p.error(f"--db {args.db}: "
-                    f"{why or f'directory {Path(args.db).parent} does not exist'}")
-    if args.record_as is not None and not args.db:
-        p.error("--record-as needs --db PATH")
+    check_output_args(p, args.json, args.db, args.record_as)
     from therapy.spasticity import AssessParams, run_headless_assessment
 
     params = AssessParams(speeds_m_s=args.speeds, repetitions=args.repetitions,

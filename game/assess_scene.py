@@ -234,9 +234,7 @@ class AssessScene(Scene):
 
     def _header(self, surface: pygame.Surface) -> None:
         a = self.app.assets
-        w, _ = surface.get_size()
-        pygame.draw.rect(surface, common.PANEL, pygame.Rect(0, 0, w, common.HUD_H))
-        pygame.draw.line(surface, common.MUTED, (0, common.HUD_H), (w, common.HUD_H), 2)
+        common.header_band(surface)
         common.text(surface, a, f"{TITLE}  ·  {self.pid}", (16, 10), 34)
         who = self.spec or "choose whose arm"
         common.text(surface, a, f"patient: {who}   ·   robot: simulated {self.robot_name}",
@@ -311,14 +309,7 @@ class AssessScene(Scene):
         y += 100
         f, limit, full = run.force_n, run.params.force_limit_n, run.safety.force_limit_n
         common.text(surface, a, f"force {f:5.1f} N   limit {limit:g} N", (x, y), 26)
-        bw, bh = r.w - 20, 22
-        bar = pygame.Rect(x, y + 32, bw, bh)
-        pygame.draw.rect(surface, (225, 229, 235), bar)
-        pygame.draw.rect(surface, common.BAD if f > limit else common.ACCENT,
-                         pygame.Rect(x, y + 32, int(bw * min(1.0, f / full)), bh))
-        lx = x + int(bw * min(1.0, limit / full))
-        pygame.draw.line(surface, common.INK, (lx, y + 26), (lx, y + 32 + bh + 6), 3)
-        pygame.draw.rect(surface, common.MUTED, bar, 1)
+        common.force_bar(surface, pygame.Rect(x, y + 32, r.w - 20, 22), f, limit, full)
         y += 80
         common.text(surface, a, f"measured: {done_n} of {total} stretches", (x, y), 24)
         stopped = sum(1 for s in run.result().stretches if s["stopped"])

@@ -353,8 +353,7 @@ class PassiveScene(Scene):
     def _header(self, surface: pygame.Surface) -> None:
         a = self.app.assets
         w, _ = surface.get_size()
-        pygame.draw.rect(surface, common.PANEL, pygame.Rect(0, 0, w, common.HUD_H))
-        pygame.draw.line(surface, common.MUTED, (0, common.HUD_H), (w, common.HUD_H), 2)
+        common.header_band(surface)
         p = self.params
         common.text(surface, a, f"{TITLE}  ·  {p.path} in {p.plane}, {p.size_m:g} m, "
                     f"{p.period_s:g} s", (16, 10), 34)
@@ -394,15 +393,7 @@ class PassiveScene(Scene):
         y += 100
         f, limit, full = run.force_n, p.force_limit_n, run.safety.force_limit_n
         common.text(surface, a, f"force {f:5.1f} N   limit {limit:g} N", (x, y), 28)
-        bw, bh = SIDE_W - 30, 22
-        bar = pygame.Rect(x, y + 32, bw, bh)
-        pygame.draw.rect(surface, (225, 229, 235), bar)
-        fill = int(bw * min(1.0, f / full))
-        pygame.draw.rect(surface, common.BAD if f > limit else common.ACCENT,
-                         pygame.Rect(x, y + 32, fill, bh))
-        lx = x + int(bw * min(1.0, limit / full))
-        pygame.draw.line(surface, common.INK, (lx, y + 26), (lx, y + 32 + bh + 6), 3)
-        pygame.draw.rect(surface, common.MUTED, bar, 1)
+        common.force_bar(surface, pygame.Rect(x, y + 32, SIDE_W - 30, 22), f, limit, full)
         common.text(surface, a, f"0 … {full:g} N (device stop)", (x, y + 60), 20, common.MUTED)
         y += 100
         n = len(run.stops)

@@ -324,16 +324,23 @@ class SpasmResistance:
             self._held = None
             return replace(human)
         if self._held is None:  # onset: the motion now, the last one, or the intended one
-            if moving is not None:
-                self._moved = moving
-            u = self._moved
-            if u is None and human.target is not None:
-                u = _unit(np.asarray(human.target, dtype=float)
-                          - np.asarray(hand.position, dtype=float), INTENT_MIN_M)
+            u = self._onset_direction(hand, human, moving)
             if u is None:
                 return replace(human)
             self._held = u
         return add_involuntary_force(hand, human, -mag * self._held)
+
+    def _onset_direction(self, hand: HandState, human: HumanInput,
+                         moving: np.ndarray | None) -> np.ndarray | None:
+        """The direction a spasm resists from its onset: the motion now, the last one, or
+        the intended one (None: nothing to resist)."""
+        if moving is not None:
+            self._moved = moving
+        u = self._moved
+        if u is None and human.target is not None:
+            u = _unit(np.asarray(human.target, dtype=float)
+                      - np.asarray(hand.position, dtype=float), INTENT_MIN_M)
+        return u
 
     def _pulse(self, t: float, hand: HandState, human: HumanInput,
                moving: np.ndarray | None) -> HumanInput:
@@ -348,12 +355,7 @@ class SpasmResistance:
             self._held, self._held_for = None, None
             return replace(human)
         if self._held_for is not spasm:
-            if moving is not None:
-                self._moved = moving
-            u = self._moved
-            if u is None and human.target is not None:
-                u = _unit(np.asarray(human.target, dtype=float)
-                          - np.asarray(hand.position, dtype=float), INTENT_MIN_M)
+            u = self._onset_direction(hand, human, moving)
             if u is None:
                 return replace(human)
             self._held, self._held_for = u, spasm

@@ -58,6 +58,7 @@ from device.fields import (
 from device.passive_motion import (
     DEVICE_STOP_FORCE,
     RELEASE_CONFIRM_S,  # noqa: F401  (part of this module's contract: the release rule)
+    TRACK_MAX_FORCE_FRACTION,
     DampingEstimate,
     PassiveMotion,
 )
@@ -69,8 +70,6 @@ from device.safety import SafetyConfig
 TRACK_FRACTION = 0.8
 TRACK_N_PER_M = 1200.0
 TRACK_DAMPING_NS_PER_M = 40.0
-#: The tracking force never exceeds this fraction of the device's force stop.
-TRACK_MAX_FORCE_FRACTION = 0.8
 #: Ticks between reference refreshes (the game's frame), and their time [s].
 REFRESH_TICKS = 16
 TICK_S = 1e-3

@@ -957,6 +957,17 @@ class Records:
                             (pid, started_at or _now(), robot, mode, blob))
         return int(cur.lastrowid or 0)
 
+    def _require_own_session(self, c: sqlite3.Connection, session_id: Any,
+                             pid: str) -> None:
+        """`session_id` (None: no session) exists and is patient `pid`'s."""
+        if session_id is None:
+            return
+        sid = self._require_session(session_id)
+        owner = c.execute("SELECT patient_id FROM sessions WHERE id = ?",
+                          (sid,)).fetchone()[0]
+        if owner != pid:
+            raise ValueError(f"session {sid} belongs to patient {owner!r}, not {pid!r}")
+
     def _require_session(self, session_id: Any, *, open_: bool = False) -> int:
         sid = _integer(session_id, "session id")
         row = self.conn.execute("SELECT ended_at FROM sessions WHERE id = ?", (sid,)).fetchone()
@@ -1131,13 +1142,7 @@ class Records:
             box_blob = _json(b.tolist(), "calibration box")
         with self._tx() as c:
             pid = self._require_patient(patient_id)
-            if session_id is not None:
-                sid = self._require_session(session_id)
-                owner = c.execute("SELECT patient_id FROM sessions WHERE id = ?",
-                                  (sid,)).fetchone()[0]
-                if owner != pid:
-                    raise ValueError(f"session {sid} belongs to patient {owner!r}, "
-                                     f"not {pid!r}")
+            self._require_own_session(c, session_id, pid)
             cur = c.execute("INSERT INTO calibrations (patient_id, session_id, created_at, "
                             "hull_points, volume_m3, rom, box) VALUES (?, ?, ?, ?, ?, ?, ?)",
                             (pid, session_id, _now(), _json(pts.tolist(), "hull points"),
@@ -1181,13 +1186,7 @@ class Records:
         rob = _text(robot, "robot", empty_ok=False)
         with self._tx() as c:
             pid = self._require_patient(patient_id)
-            if session_id is not None:
-                sid = self._require_session(session_id)
-                owner = c.execute("SELECT patient_id FROM sessions WHERE id = ?",
-                                  (sid,)).fetchone()[0]
-                if owner != pid:
-                    raise ValueError(f"session {sid} belongs to patient {owner!r}, "
-                                     f"not {pid!r}")
+            self._require_own_session(c, session_id, pid)
             cur = c.execute("INSERT INTO grip_tests (patient_id, session_id, created_at, robot, "
                             "tries_n, best_n, full_scale_n) VALUES (?, ?, ?, ?, ?, ?, ?)",
                             (pid, session_id, _now(), rob, _json(tries, "grip tries"), best,
@@ -1253,13 +1252,7 @@ class Records:
         rob = _text(robot, "robot", empty_ok=False)
         with self._tx() as c:
             pid = self._require_patient(patient_id)
-            if session_id is not None:
-                sid = self._require_session(session_id)
-                owner = c.execute("SELECT patient_id FROM sessions WHERE id = ?",
-                                  (sid,)).fetchone()[0]
-                if owner != pid:
-                    raise ValueError(f"session {sid} belongs to patient {owner!r}, "
-                                     f"not {pid!r}")
+            self._require_own_session(c, session_id, pid)
             cur = c.execute(
                 "INSERT INTO spasticity_tests (patient_id, session_id, created_at, robot, "
                 "reflex, threshold_m_s, threshold_lo, threshold_hi, gain_ns_per_m, gain_lo, "

@@ -381,3 +381,23 @@ def goal_marker(surface: pygame.Surface, view: ScreenView, task: Any,
         return
     sx, sy, _ = task.map.to_scene(g.position_m)
     pygame.draw.circle(surface, ACCENT, view.px(sx, sy), view.length(radius_m), 4)
+
+
+def force_bar(surface: pygame.Surface, bar: pygame.Rect, force_n: float, limit_n: float,
+              full_n: float) -> None:
+    """The measured force [N] as a bar on the 0 … `full_n` scale (the device's force stop),
+    red over `limit_n`, with the limit marked; drawing only."""
+    pygame.draw.rect(surface, (225, 229, 235), bar)
+    fill = int(bar.w * min(1.0, force_n / full_n))
+    pygame.draw.rect(surface, BAD if force_n > limit_n else ACCENT,
+                     pygame.Rect(bar.x, bar.y, fill, bar.h))
+    lx = bar.x + int(bar.w * min(1.0, limit_n / full_n))
+    pygame.draw.line(surface, INK, (lx, bar.y - 6), (lx, bar.bottom + 6), 3)
+    pygame.draw.rect(surface, MUTED, bar, 1)
+
+
+def header_band(surface: pygame.Surface) -> None:
+    """The white band of a scene's header, HUD_H high, with its rule."""
+    w = surface.get_width()
+    pygame.draw.rect(surface, PANEL, pygame.Rect(0, 0, w, HUD_H))
+    pygame.draw.line(surface, MUTED, (0, HUD_H), (w, HUD_H), 2)
