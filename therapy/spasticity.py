@@ -55,12 +55,13 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from typing import Any
 
 import numpy as np
 from scipy.optimize import minimize_scalar
 
+from device.paths import Move
 from device.safety import SafetyConfig
 from therapy.passive import (
     REFRESH_S,
@@ -164,8 +165,6 @@ class Stretch:
     def sample(self, tau: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Reference (position [m], velocity [m/s], acceleration [m/s²]) at tau [s] into
         the stretch (clamped): the cruise law of `device.paths.Move`."""
-        from device.paths import Move
-
         s, sd, sdd = Move(0, 0.0, self.length_m, 0.0, self.duration_s,
                           self.blend_s).progress(tau)
         d = self.direction
@@ -573,8 +572,6 @@ class AssessmentRun:
             driver.set_field(_tracking_field(self.robot, self.safety, p_ref, v_ref, t, ff))
             driver.keepalive()
             if self.patient is not None:
-                from dataclasses import replace
-
                 driver.set_human(self.patient.act(replace(hand, t=t - self.t0), None))
         if self._k % self.sample_ticks == 0:
             s = self._samples
